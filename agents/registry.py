@@ -1,0 +1,93 @@
+"""Agents by name: the paper's names for its estimators, plus ORACLE."""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+
+from agents.base import ServoAgent
+from agents.estimators import OracleJacobian
+from agents.estimators.base import JacobianEstimator
+
+#: Name -> estimator class (or factory) and the fixed options that make the paper's variant.
+_ESTIMATORS: dict[str, tuple[Callable[..., JacobianEstimator], dict]] = {
+    "ORACLE": (OracleJacobian, {}),
+}
+
+#: Options every classical agent takes, whatever its estimator.
+AGENT_OPTIONS = ("joint_step_limit", "law", "gain", "exploration_fraction")
+
+
+def register(name: str, estimator: Callable[..., JacobianEstimator], **fixed_options) -> None:
+    """Make an estimator available to :func:`make` under ``name``.
+
+    ``fixed_options`` are passed to ``estimator`` every time (for example the window size
+    that makes 3LAST out of the last-moves estimator); a user cannot override them.
+    """
+    _ESTIMATORS[name] = (estimator, fixed_options)
+
+
+def available() -> list[str]:
+    """Names :func:`make` knows, in registration order (the paper's order, then ORACLE)."""
+    names = [name for name in _ESTIMATORS if name != "ORACLE"]
+    return names + ["ORACLE"]
+
+
+def estimator_options(name: str) -> list[str]:
+    """The options the estimator of agent ``name`` accepts."""
+    estimator, fixed = _lookup(name)
+    parameters = inspect.signature(estimator).parameters
+    return [option for option in parameters if option not in fixed and option != "self"]
+
+
+def make(
+    name: str,
+    joint_step_limit,
+    law: str = "predictive",
+    gain: float = 1.0,
+    exploration_fraction: float = 0.25,
+    **options,
+) -> ServoAgent:
+    """Build the agent called ``name``.
+
+    Parameters
+    ----------
+    name : str
+        One of :func:`available`: ``3LAST``, ``3+REL``, ``10LASTW``, ``10+REL``, ``FUNDMAT``,
+        ``BROYDEN``, ``RLS``, ``KALMAN``, ``ORACLE``.
+    joint_step_limit : array_like
+        The environment's per-period joint step limit ``(mm, deg, deg)``
+        (``env.unwrapped.joint_step_limit``).
+    law, gain, exploration_fraction
+        See :class:`agents.base.ServoAgent`.
+    **options
+        Options of the estimator (``estimator_options(name)`` lists them), for example
+        ``forgetting_factor`` for RLS, ``fundamental_matrix`` for FUNDMAT, ``jacobian_source``
+        for ORACLE.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name or option, listing the valid ones.
+    """
+    estimator, fixed = _lookup(name)
+    valid = estimator_options(name)
+    unknown = sorted(set(options) - set(valid))
+    if unknown:
+        raise ValueError(
+            f"unknown option(s) {unknown} for agent {name!r}; valid: {sorted(valid) + list(AGENT_OPTIONS)}"
+        )
+    return ServoAgent(
+        estimator(**fixed, **options),
+        joint_step_limit,
+        law=law,
+        gain=gain,
+        exploration_fraction=exploration_fraction,
+        name=name,
+    )
+
+
+def _lookup(name: str):
+    if name not in _ESTIMATORS:
+        raise ValueError(f"unknown agent {name!r}; valid names: {available()}")
+    return _ESTIMATORS[name]

@@ -1,0 +1,79 @@
+"""Static positioning: bring the dots to the features taught at one goal pose."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vs_gym.envs.stereo_servo_env import StereoServoEnv
+
+
+class StereoPositioningEnv(StereoServoEnv):
+    """
+    ## Description
+
+    The task of the paper's earlier work: the same rig as ``vs_gym/StereoTracking-v0``, but a
+    single reference. A goal pose is drawn inside the workspace and taught by showing; the
+    stage starts at another random pose and must bring the measured centroids to the taught
+    ones.
+
+    ## Action Space, Observation Space, Rewards
+
+    As in :class:`vs_gym.envs.stereo_tracking.StereoTrackingEnv`.
+
+    ## Starting State
+
+    Start and goal poses drawn independently and uniformly inside the joint ranges (10% from
+    their ends).
+
+    ## Episode End
+
+    Terminated with ``info["is_success"] = True`` when the mean centroid error is below
+    ``tolerance`` (px), or when a dot leaves an image; truncated after ``max_episode_steps``
+    (100 at registration).
+
+    ## Arguments
+
+    ```python
+    env = gym.make("vs_gym/StereoPositioning-v0", n_points=5, noise_std=0.0, tolerance=1.0)
+    ```
+
+    `n_points`, `noise_std`, `feature_mode`, `render_mode` as for tracking; `tolerance`
+    (px, > 0, default 1.0). With noise the measured error cannot fall much below the noise
+    itself (about 1.25 ``noise_std`` for the mean distance of two noisy centroids), so raise the
+    tolerance with it.
+
+    ## Version History
+
+    - v0: initial release.
+    """
+
+    def __init__(
+        self,
+        n_points: int = 5,
+        noise_std: float = 0.0,
+        feature_mode: str = "projected",
+        tolerance: float = 1.0,
+        render_mode: str | None = None,
+        **rig_options,
+    ):
+        if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance) and tolerance > 0):
+            raise ValueError(f"tolerance must be a finite number > 0 (px), got {tolerance!r}")
+        self.tolerance = float(tolerance)
+        super().__init__(n_points, noise_std, feature_mode, render_mode, **rig_options)
+
+    def _plan_references(self, rng):
+        start, goal = (self._visible_pose(rng) for _ in range(2))
+        return start, goal[None, :]
+
+    def _visible_pose(self, rng) -> np.ndarray:
+        for _ in range(100):
+            q = self.rig.stage.sample_positions(rng, 1)[0]
+            if self.rig.visible(q):
+                return q
+        raise RuntimeError("could not draw a joint position with every dot visible in both cameras")
+
+    def _step_status(self, feature_error):
+        success = feature_error < self.tolerance
+        return success, {"phase": "positioning", "is_success": success}

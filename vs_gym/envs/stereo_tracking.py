@@ -1,0 +1,137 @@
+"""The paper's task: tracking linked twisted quadratic trajectories taught by showing."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vs_gym.envs.stereo_servo_env import StereoServoEnv
+from vs_gym.trajectory import LinkedTrajectories, link_trajectories
+
+
+def _check_count(name: str, value, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+class StereoTrackingEnv(StereoServoEnv):
+    """
+    ## Description
+
+    The rig of Pari et al. (ICIAR 2006): a joint system with one prismatic and two revolute
+    joints carries a plate of five black dots, watched by two fixed cameras about 300 mm apart
+    and 700 mm away. The dots' centroids must follow references that move every control
+    period along linked "twisted quadratic" trajectories in joint space, taught by showing
+    (the desired features were measured with the stage at each reference). The controller
+    does not know the references' future, nor the cameras, nor the stage's kinematics.
+
+    An episode: the stage starts at the first reference; the reference holds there for
+    ``warmup_steps`` steps (for a controller's exploratory moves towards an initial Jacobian),
+    then moves through ``n_trajectories`` trajectories of ``points_per_trajectory``
+    references each, one reference per step.
+
+    ## Action Space
+
+    ``Box(-1, 1, (3,), float32)``: the joint step as a fraction of the per-period limit
+    ``env.unwrapped.joint_step_limit`` (default 6 mm, 3 deg, 4 deg): the stage moves by
+    ``action * joint_step_limit``, then stops at its joint ranges. Values outside [-1, 1] are
+    clipped (``info["step_clipped"]``); a wrong shape or a non-finite value raises
+    ``ValueError`` and leaves the state unchanged.
+
+    ## Observation Space
+
+    ``Dict`` of float64 vectors:
+
+    | key        | shape  | meaning                                                          |
+    |------------|--------|------------------------------------------------------------------|
+    | `features` | (m,)   | measured centroids (px): camera 1 then camera 2, (u, v) per dot  |
+    | `joints`   | (3,)   | encoder readings: carriage (mm), tilt (deg), roll (deg)          |
+    | `desired`  | (m,)   | the current reference's taught features (px)                     |
+
+    with ``m = 4 * n_points``.
+
+    ## Rewards
+
+    Minus the mean distance between desired and measured centroids over dots and cameras (px).
+
+    ## Starting State
+
+    At the first waypoint, drawn uniformly inside the joint ranges (10% from their ends).
+
+    ## Episode End
+
+    Terminated after the last reference of the last trajectory, or when a dot leaves either
+    image (``info["termination_reason"]`` says so). Never truncated by the environment.
+
+    ## Info
+
+    ``phase`` ("warmup" or "tracking"), ``trajectory`` and ``reference`` (indices, -1 in the
+    warm-up), ``desired_joints``, ``move`` (the joint step performed), ``feature_error`` (px),
+    ``joint_error`` (joint-space distance to the reference), ``step_clipped``,
+    ``at_joint_limit``. :class:`vs_gym.metrics.EpisodeRecorder` turns them into the paper's
+    indices.
+
+    ## Arguments
+
+    ```python
+    import gymnasium as gym
+    import vs_gym
+    env = gym.make("vs_gym/StereoTracking-v0", n_points=5, noise_std=0.5)
+    ```
+
+    - `n_points` (2..5, default 5): dots used as features.
+    - `noise_std` (px, >= 0, default 0): std of the Gaussian noise added to every measured and
+      taught coordinate; 0.5 in the paper's noisy runs. `noise_model` takes any
+      :class:`vs_gym.noise.NoiseModel` instead.
+    - `feature_mode` ("projected" or "rendered", default "projected"): see :mod:`vs_gym.imaging`.
+    - `detection_std` (px): detection error of the projected mode (default 0.1).
+    - `n_trajectories` (>= 1, default 50), `points_per_trajectory` (>= 2, default 30),
+      `warmup_steps` (>= 0, default 3), `bow` (fraction of the joint range, default 0.15).
+    - `render_mode` (None or "rgb_array").
+
+    ## Version History
+
+    - v0: initial release.
+    """
+
+    def __init__(
+        self,
+        n_points: int = 5,
+        noise_std: float = 0.0,
+        feature_mode: str = "projected",
+        n_trajectories: int = 50,
+        points_per_trajectory: int = 30,
+        warmup_steps: int = 3,
+        bow: float = 0.15,
+        render_mode: str | None = None,
+        **rig_options,
+    ):
+        self.n_trajectories = _check_count("n_trajectories", n_trajectories, 1)
+        self.points_per_trajectory = _check_count("points_per_trajectory", points_per_trajectory, 2)
+        self.warmup_steps = _check_count("warmup_steps", warmup_steps, 0)
+        if not 0.0 <= bow <= 0.5:
+            raise ValueError(f"bow must be in [0, 0.5] (fraction of the joint range), got {bow!r}")
+        self.bow = float(bow)
+        self.trajectories: LinkedTrajectories | None = None
+        super().__init__(n_points, noise_std, feature_mode, render_mode, **rig_options)
+
+    @property
+    def episode_length(self) -> int:
+        """Number of steps of an episode: warm-up plus every reference."""
+        return self.warmup_steps + self.n_trajectories * self.points_per_trajectory
+
+    def _plan_references(self, rng):
+        self.trajectories = link_trajectories(
+            self.rig, rng, self.n_trajectories, self.points_per_trajectory, bow=self.bow
+        )
+        positions = self.trajectories.joint_positions
+        holds = np.repeat(positions[:1], self.warmup_steps, axis=0)
+        return positions[0], np.vstack([holds, positions])
+
+    def _step_status(self, feature_error):
+        tracking_step = self._step_index - self.warmup_steps
+        if tracking_step <= 0:
+            return False, {"phase": "warmup", "trajectory": -1, "reference": -1}
+        trajectory, reference = divmod(tracking_step - 1, self.points_per_trajectory)
+        done = self._step_index >= self.episode_length
+        return done, {"phase": "tracking", "trajectory": trajectory, "reference": reference + 1}

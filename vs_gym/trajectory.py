@@ -1,0 +1,125 @@
+"""Teach-by-showing trajectories: linked "twisted quadratic" curves in joint space.
+
+The paper's task is to track "a twisted quadratic trajectory" whose references were taught by
+showing: the stage was moved to reference joint positions "chosen randomly within the
+workspace" and the images taken there give the desired features; 50 trajectories are linked
+one after another. The paper gives no formula for the curve. This module reads it as follows
+(the project's interpretation):
+
+- waypoints ``W_0, ..., W_n`` are drawn uniformly inside the joint ranges;
+- trajectory ``j`` runs from ``W_j`` to ``W_{j+1}`` along the quadratic (parabolic) arc
+  ``q(t) = (1 - t) W_j + t W_{j+1} + 4 t (1 - t) D_j``, ``t`` in [0, 1], whose bow ``D_j`` is a
+  random joint-space vector (each component uniform in ``+-bow`` times that joint's range);
+- each arc is planar, but successive arcs bow in independent directions, so the linked path
+  twists through the three-dimensional joint space;
+- every arc is sampled at ``points_per_trajectory`` references ``t = i / P``, ``i = 1..P``; its
+  end is the next arc's start, so the path is continuous (its velocity is not, at the links).
+
+An arc whose references would leave the joint ranges or the images is drawn again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vs_gym.rig import StereoRig
+
+
+@dataclass(frozen=True)
+class LinkedTrajectories:
+    """References of ``n_trajectories`` linked twisted quadratic trajectories.
+
+    Attributes
+    ----------
+    waypoints : ndarray, shape (n_trajectories + 1, 3)
+        Start of each trajectory and end of the last ``(mm, deg, deg)``.
+    bows : ndarray, shape (n_trajectories, 3)
+        Bow vector ``D_j`` of each arc ``(mm, deg, deg)``.
+    joint_positions : ndarray, shape (n_trajectories * points_per_trajectory + 1, 3)
+        The start pose ``W_0`` then every reference in order ``(mm, deg, deg)``.
+    points_per_trajectory : int
+        References per trajectory ``P``.
+    """
+
+    waypoints: np.ndarray
+    bows: np.ndarray
+    joint_positions: np.ndarray
+    points_per_trajectory: int
+
+    @property
+    def n_trajectories(self) -> int:
+        """Number of linked trajectories."""
+        return len(self.bows)
+
+
+def quadratic_arc(start, end, bow, t) -> np.ndarray:
+    """Points ``(1 - t) start + t end + 4 t (1 - t) bow`` of a quadratic arc, shape ``(len(t), 3)``."""
+    t = np.asarray(t, dtype=float)[:, None]
+    return (1.0 - t) * np.asarray(start) + t * np.asarray(end) + 4.0 * t * (1.0 - t) * np.asarray(bow)
+
+
+def link_trajectories(
+    rig: StereoRig,
+    rng: np.random.Generator,
+    n_trajectories: int = 50,
+    points_per_trajectory: int = 30,
+    bow: float = 0.15,
+    margin: float = 0.1,
+    max_attempts: int = 100,
+) -> LinkedTrajectories:
+    """Draw linked twisted quadratic trajectories inside the rig's workspace.
+
+    Parameters
+    ----------
+    rig : StereoRig
+        The rig whose joint ranges and cameras bound the workspace.
+    rng : numpy.random.Generator
+        Source of randomness (seeded by the caller).
+    n_trajectories : int
+        Number of linked trajectories, at least 1. Default 50 as in the paper.
+    points_per_trajectory : int
+        References per trajectory, at least 2. Default 30.
+    bow : float
+        Bow amplitude as a fraction of each joint's range, in [0, 0.5]. Default 0.15.
+    margin : float
+        Waypoints keep this fraction of each range from its ends. Default 0.1.
+    max_attempts : int
+        Draws of a bow before the arc is taken straight (bow 0), which always fits.
+
+    Returns
+    -------
+    LinkedTrajectories
+    """
+    if not (isinstance(n_trajectories, (int, np.integer)) and n_trajectories >= 1):
+        raise ValueError(f"n_trajectories must be an integer >= 1, got {n_trajectories!r}")
+    if not (isinstance(points_per_trajectory, (int, np.integer)) and points_per_trajectory >= 2):
+        raise ValueError(f"points_per_trajectory must be an integer >= 2, got {points_per_trajectory!r}")
+    if not 0.0 <= bow <= 0.5:
+        raise ValueError(f"bow must be in [0, 0.5] (fraction of the joint range), got {bow!r}")
+    stage = rig.stage
+    span = stage.upper_array - stage.lower_array
+    t = np.arange(1, points_per_trajectory + 1) / points_per_trajectory
+    waypoints = [_visible_waypoint(rig, rng, margin, max_attempts)]
+    bows, references = [], [waypoints[0][None, :]]
+    for _ in range(n_trajectories):
+        end = _visible_waypoint(rig, rng, margin, max_attempts)
+        for attempt in range(max_attempts + 1):
+            arc_bow = rng.uniform(-bow, bow, size=3) * span if attempt < max_attempts else np.zeros(3)
+            arc = quadratic_arc(waypoints[-1], end, arc_bow, t)
+            inside = np.all(arc >= stage.lower_array) and np.all(arc <= stage.upper_array)
+            if inside and all(rig.visible(q) for q in arc):
+                break
+        waypoints.append(end)
+        bows.append(arc_bow)
+        references.append(arc)
+    return LinkedTrajectories(np.array(waypoints), np.array(bows), np.vstack(references), points_per_trajectory)
+
+
+def _visible_waypoint(rig: StereoRig, rng: np.random.Generator, margin: float, max_attempts: int) -> np.ndarray:
+    for _ in range(max_attempts):
+        q = rig.stage.sample_positions(rng, 1, margin)[0]
+        if rig.visible(q):
+            return q
+    raise RuntimeError("could not draw a joint position with every dot visible in both cameras")
