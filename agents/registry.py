@@ -6,11 +6,30 @@ import inspect
 from collections.abc import Callable
 
 from agents.base import ServoAgent
-from agents.estimators import OracleJacobian
+from agents.estimators import (
+    BroydenEstimator,
+    FundamentalMatrixEstimator,
+    KalmanEstimator,
+    LastMovesEstimator,
+    OracleJacobian,
+    RLSEstimator,
+)
 from agents.estimators.base import JacobianEstimator
 
-#: Name -> estimator class (or factory) and the fixed options that make the paper's variant.
+#: Name -> estimator class (or factory) and the fixed options that make the paper's variant,
+#: in the paper's order (section 3.3), then ORACLE.
 _ESTIMATORS: dict[str, tuple[Callable[..., JacobianEstimator], dict]] = {
+    "3LAST": (LastMovesEstimator, {"n_moves": 3, "selection": "last", "among_last": None, "weighting": "none"}),
+    "3+REL": (LastMovesEstimator, {"n_moves": 3, "selection": "reliable", "among_last": 10, "weighting": "none"}),
+    "10LASTW": (
+        LastMovesEstimator,
+        {"n_moves": 10, "selection": "last", "among_last": None, "weighting": "reliability"},
+    ),
+    "10+REL": (LastMovesEstimator, {"n_moves": 10, "selection": "reliable", "among_last": None, "weighting": "none"}),
+    "FUNDMAT": (FundamentalMatrixEstimator, {"n_moves": 10, "among_last": None}),
+    "BROYDEN": (BroydenEstimator, {}),
+    "RLS": (RLSEstimator, {}),
+    "KALMAN": (KalmanEstimator, {}),
     "ORACLE": (OracleJacobian, {}),
 }
 

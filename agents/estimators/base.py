@@ -2,9 +2,38 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+#: Moves shorter than this (joint-space norm, mm and deg mixed) carry no information about J
+#: (the stage's precision is 0.001 mm / deg): the move history and the recursive estimators
+#: skip them rather than divide by about zero.
+MIN_JOINT_STEP = 1e-3
+
+
+def check_range(name: str, value, low: float, high: float, low_open: bool = False, high_open: bool = False) -> float:
+    """``value`` as a float if it is a finite number in the interval, else ValueError.
+
+    The interval is ``[low, high]``, open at an end when ``low_open`` / ``high_open``; the
+    message names the argument and the allowed range.
+    """
+    interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if number and math.isfinite(value):
+        above = value > low if low_open else value >= low
+        below = value < high if high_open else value <= high
+        if above and below:
+            return float(value)
+    raise ValueError(f"{name} must be a finite number in {interval}, got {value!r}")
+
+
+def check_choice(name: str, value, choices) -> str:
+    """``value`` if it is one of ``choices``, else ValueError listing them."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {tuple(choices)}, got {value!r}")
+    return value
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,43 @@
+"""BROYDEN: the rank-one secant update of the image Jacobian (paper eq. 3)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move, check_range
+
+
+class BroydenEstimator(JacobianEstimator):
+    """Broyden's update, eq. 3::
+
+        J_k = J_{k-1} + alpha (ds_k - J_{k-1} dq_k) dq_k^T / (dq_k^T dq_k)
+
+    The paper writes it with the feature error and the target's own motion (Piepmeier's
+    dynamic Broyden); with fixed cameras and a given reference that term cancels and what is
+    left is the feature change caused by the joint move (paper.md section 2). With
+    ``alpha = 1`` the new estimate satisfies the secant condition ``J_k dq_k = ds_k``.
+
+    Parameters
+    ----------
+    alpha : float
+        Step of the update, in (0, 1]. Default 1 (the classic form).
+
+    Notes
+    -----
+    Moves shorter than :data:`agents.estimators.base.MIN_JOINT_STEP` are skipped (the
+    division by ``dq^T dq`` would amplify pure noise).
+    """
+
+    def __init__(self, alpha: float = 1.0):
+        self.alpha = check_range("alpha", alpha, 0.0, 1.0, low_open=True)
+        self.J = None
+
+    def update(self, move: Move) -> np.ndarray:
+        """Apply eq. 3 for ``move`` (skipped if the move is tiny)."""
+        joint_step = move.joint_step
+        squared_norm = float(joint_step @ joint_step)
+        if squared_norm < MIN_JOINT_STEP**2:
+            return self.J
+        residual = move.feature_step - self.J @ joint_step
+        self.J = self.J + (self.alpha / squared_norm) * np.outer(residual, joint_step)
+        return self.J

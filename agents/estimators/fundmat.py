@@ -1,0 +1,252 @@
+"""FUNDMAT: the ten most reliable moves plus the epipolar constraint (paper section 3.2, eq. 20)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.estimators.base import check_choice, check_range
+from agents.estimators.last_moves import LastMovesEstimator
+from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
+from agents.linalg import DEFAULT_RCOND
+
+#: Valid values of ``epipolar_residual``.
+EPIPOLAR_RESIDUALS = ("distance", "algebraic")
+#: Valid values of ``epipolar_moves``.
+EPIPOLAR_MOVES = ("selected", "last")
+
+
+class FundamentalMatrixEstimator(LastMovesEstimator):
+    """Eq. 2 over the most reliable moves, solved jointly with the epipolar equations (eq. 20).
+
+    For each point, with ``J'`` and ``J''`` its 2 x n rows of the Jacobian in camera 1 and
+    camera 2, a move ``dq`` made from features ``s'``, ``s''`` must keep the predicted
+    features on each other's epipolar lines::
+
+        e = [J'' dq; 0]^T F [J' dq; 0] + [J'' dq; 0]^T F [s'; 1] + [s''; 1]^T F [J' dq; 0] = 0   (20)
+
+    (``[x2; 1]^T F [x1; 1] = 0``, OpenCV's convention). FUNDMAT minimises::
+
+        sum_i ||ds_i - J dq_i||^2 + epipolar_weight^2 sum_(i, p) (e_ip / d_ip)^2
+
+    by Levenberg-Marquardt, started from the linear solution of the first sum (10+REL's
+    estimate). ``d_ip`` is 1 for the paper's algebraic residual, or the norm of the epipolar
+    line's normal ``(F [s'; 1])_{1:2}`` for ``epipolar_residual="distance"``, which makes
+    ``e / d`` the distance in px of the predicted camera-2 point from the epipolar line of
+    the predicted camera-1 point (to first order, the normal taken at the move's start) and
+    so commensurate with the linear residuals (px).
+
+    Parameters
+    ----------
+    fundamental_matrix : array_like, shape (3, 3)
+        The weakly calibrated ``F`` (``env.unwrapped.calibrate().fundamental_matrix``, never
+        the true one). Required.
+    epipolar_weight : float
+        Weight (>= 0) of the epipolar residuals against the linear ones (px). 0 leaves the
+        epipolar equations out: the estimate is then exactly 10+REL's. Default 1.
+    epipolar_residual : {"distance", "algebraic"}
+        How an epipolar equation is scaled; see above. Default ``"distance"``.
+    epipolar_moves : {"selected", "last"}
+        Write eq. 20 for each selected move (with the features before it), or for the last
+        move only (the paper's literal ``dq_k``, ``s_{k-1}``). Default ``"selected"``: the
+        equation holds for every move, and ten moves give ten times the constraints on the
+        same unknowns.
+    max_iterations : int
+        Levenberg-Marquardt iterations (>= 1). Default 4: the residuals are almost linear in J
+        (the quadratic term of eq. 20 only involves F's upper-left 2 x 2 block, which is tiny
+        in pixel coordinates), so Gauss-Newton converges in one or two steps from the linear
+        solution.
+    n_moves, among_last, feature_error, reliable_increment, min_distance, rcond
+        As for :class:`agents.estimators.last_moves.LastMovesEstimator` (FUNDMAT: 10 moves,
+        the most reliable of all).
+
+    Notes
+    -----
+    The problem separates by point: each point's 4 n Jacobian entries appear only in its own
+    four feature rows and its own epipolar equations. The solver runs one small LM per point,
+    all points at once in numpy, with the analytic Jacobian of the residuals, Marquardt's
+    diagonal scaling and a per-point damping that is accepted/rejected on the cost. Should a
+    step give non-finite values the linear solution is kept.
+    """
+
+    def __init__(
+        self,
+        fundamental_matrix=None,
+        epipolar_weight: float = 1.0,
+        epipolar_residual: str = "distance",
+        epipolar_moves: str = "selected",
+        max_iterations: int = 4,
+        n_moves: int = 10,
+        among_last: int | None = None,
+        feature_error: float = DEFAULT_FEATURE_ERROR,
+        reliable_increment: float = DEFAULT_RELIABLE_INCREMENT,
+        min_distance: float = DEFAULT_MIN_DISTANCE,
+        rcond: float = DEFAULT_RCOND,
+    ):
+        if fundamental_matrix is None:
+            raise ValueError(
+                "fundamental_matrix is required: pass the weakly calibrated F, "
+                "env.unwrapped.calibrate(seed=...).fundamental_matrix"
+            )
+        fundamental = np.asarray(fundamental_matrix, dtype=float)
+        if fundamental.shape != (3, 3) or not np.isfinite(fundamental).all() or not fundamental.any():
+            raise ValueError(f"fundamental_matrix must be a finite non-zero 3 x 3 matrix, got {fundamental_matrix!r}")
+        super().__init__(
+            n_moves, "reliable", among_last, "none", feature_error, reliable_increment, min_distance, rcond
+        )
+        self.fundamental_matrix = fundamental
+        self.epipolar_weight = check_range("epipolar_weight", epipolar_weight, 0.0, np.inf)
+        self.epipolar_residual = check_choice("epipolar_residual", epipolar_residual, EPIPOLAR_RESIDUALS)
+        self.epipolar_moves = check_choice("epipolar_moves", epipolar_moves, EPIPOLAR_MOVES)
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
+            raise ValueError(f"max_iterations must be an integer >= 1, got {max_iterations!r}")
+        self.max_iterations = int(max_iterations)
+
+    def solve(self, joint_steps, feature_steps, indices):
+        """10+REL's linear solution refined by LM on the linear and epipolar residuals."""
+        linear = super().solve(joint_steps, feature_steps, indices)
+        if linear is None or self.epipolar_weight == 0.0 or len(indices) == 0:
+            return linear
+        if self.epipolar_moves == "selected":
+            epipolar_indices = indices
+        else:
+            epipolar_indices = np.array([len(self.history) - 1])
+        problem = EpipolarProblem(
+            self.fundamental_matrix,
+            joint_steps,
+            feature_steps,
+            self.history.joint_steps[epipolar_indices],
+            self.history.features_before[epipolar_indices],
+            self.epipolar_weight,
+            self.epipolar_residual == "distance",
+        )
+        refined = problem.levenberg_marquardt(linear, self.max_iterations)
+        return refined if np.isfinite(refined).all() else linear
+
+
+class EpipolarProblem:
+    """The least-squares problem FUNDMAT solves, separated by point (see :class:`FundamentalMatrixEstimator`).
+
+    Unknowns per point ``p``: ``G_p`` (4 x n), the rows ``(u', v', u'', v'')`` of J for that
+    point. Residuals per point: the linear ``ds_i[rows] - G_p dq_i`` (K x 4) and the scaled
+    epipolar ``c_ip e_ip`` (E).
+
+    Parameters
+    ----------
+    fundamental : ndarray (3, 3)
+    joint_steps, feature_steps : ndarray (K, n), (K, m)
+        The moves of eq. 2.
+    epipolar_joint_steps, epipolar_features : ndarray (E, n), (E, m)
+        The moves of eq. 20 and the features before each.
+    weight : float
+        ``epipolar_weight``.
+    distance : bool
+        Scale each equation by the inverse norm of its epipolar line's normal.
+    """
+
+    def __init__(
+        self, fundamental, joint_steps, feature_steps, epipolar_joint_steps, epipolar_features, weight, distance
+    ):
+        m = feature_steps.shape[1]
+        self.n_points = m // 4
+        self.n_joints = joint_steps.shape[1]
+        self.joint_steps = joint_steps
+        # Feature rows grouped by point: (K, P, 4) with (u', v', u'', v'').
+        self.feature_steps = self.by_point(feature_steps)
+        self.epipolar_joint_steps = epipolar_joint_steps
+        before = self.by_point(epipolar_features)  # (E, P, 4)
+        ones = np.ones(before.shape[:2] + (1,))
+        camera1 = np.concatenate([before[..., :2], ones], axis=2)  # [s'; 1]
+        camera2 = np.concatenate([before[..., 2:], ones], axis=2)  # [s''; 1]
+        self.block = fundamental[:2, :2]
+        # e = b^T F22 a + b . line2 + line1 . a, with a = J' dq, b = J'' dq.
+        self.line2 = camera1 @ fundamental[:2, :].T  # (E, P, 2): F [s'; 1], normal of the line in image 2
+        self.line1 = camera2 @ fundamental[:, :2]  # (E, P, 2): ([s''; 1]^T F)_{1:2}
+        scale = np.full(before.shape[:2], float(weight))
+        if distance:
+            scale = scale / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
+        self.scale = scale.T  # (P, E)
+        self.linear_normal = joint_steps.T @ joint_steps  # (n, n): each of the 4 rows' block of H
+
+    def by_point(self, rows: np.ndarray) -> np.ndarray:
+        """Feature vectors (..., m) regrouped as (..., P, 4): ``(u', v', u'', v'')`` per point."""
+        shaped = rows.reshape(rows.shape[:-1] + (2, self.n_points, 2))
+        return np.swapaxes(shaped, -3, -2).reshape(rows.shape[:-1] + (self.n_points, 4))
+
+    def jacobian_by_point(self, jacobian: np.ndarray) -> np.ndarray:
+        """J (m x n) as (P, 4, n)."""
+        return self.by_point(jacobian.T).transpose(1, 2, 0)
+
+    def jacobian_from_points(self, grouped: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`jacobian_by_point`: (P, 4, n) to J (m x n)."""
+        points, n = self.n_points, self.n_joints
+        return grouped.reshape(points, 2, 2, n).transpose(1, 0, 2, 3).reshape(4 * points, n)
+
+    def residuals(self, grouped: np.ndarray):
+        """Linear (P, K, 4) and scaled epipolar (P, E) residuals, and the epipolar gradients (P, E, 4)."""
+        linear = self.feature_steps.transpose(1, 0, 2) - np.einsum("prc,kc->pkr", grouped, self.joint_steps)
+        predicted = np.einsum("prc,ec->per", grouped, self.epipolar_joint_steps)  # (P, E, 4)
+        a, b = predicted[..., :2], predicted[..., 2:]
+        line1, line2 = self.line1.transpose(1, 0, 2), self.line2.transpose(1, 0, 2)  # (P, E, 2)
+        block_a = a @ self.block.T  # F22 a
+        epipolar = np.einsum("per,per->pe", b, block_a + line2) + np.einsum("per,per->pe", line1, a)
+        gradient = np.concatenate([b @ self.block + line1, block_a + line2], axis=2)  # de/da, de/db
+        return linear, self.scale * epipolar, self.scale[..., None] * gradient
+
+    def cost(self, grouped: np.ndarray) -> np.ndarray:
+        """Half the sum of squared residuals, per point (P,)."""
+        linear, epipolar, _ = self.residuals(grouped)
+        return 0.5 * (np.einsum("pkr,pkr->p", linear, linear) + np.einsum("pe,pe->p", epipolar, epipolar))
+
+    def residual_vector(self, jacobian: np.ndarray) -> np.ndarray:
+        """Every residual of the problem as one vector (for checks against a generic solver)."""
+        linear, epipolar, _ = self.residuals(self.jacobian_by_point(jacobian))
+        return np.concatenate([linear.ravel(), epipolar.ravel()])
+
+    def levenberg_marquardt(self, initial: np.ndarray, max_iterations: int) -> np.ndarray:
+        """Minimise the cost from ``initial`` (m x n); returns the refined J (m x n)."""
+        n = self.n_joints
+        size = 4 * n
+        grouped = self.jacobian_by_point(initial)
+        # The linear residuals' Gauss-Newton matrix is I_4 (x) dQ^T dQ for every point.
+        linear_normal = np.kron(np.eye(4), self.linear_normal)
+        linear, epipolar, gradient = self.residuals(grouped)
+        cost = 0.5 * (np.einsum("pkr,pkr->p", linear, linear) + np.einsum("pe,pe->p", epipolar, epipolar))
+        damping = None
+        for _ in range(max_iterations):
+            # Rows of the residual Jacobian of the epipolar equations: c * outer(de/dG_row, dq).
+            rows = np.einsum("per,ec->perc", gradient, self.epipolar_joint_steps).reshape(
+                self.n_points, -1, size
+            )  # (P, E, 4n)
+            normal = linear_normal + np.einsum("pei,pej->pij", rows, rows)
+            descent = np.einsum("pkr,kc->prc", linear, self.joint_steps).reshape(self.n_points, size) - np.einsum(
+                "pei,pe->pi", rows, epipolar
+            )
+            diagonal = np.maximum(np.einsum("pii->pi", normal), 1e-12)
+            if damping is None:
+                damping = 1e-3 * diagonal.max(axis=1)
+            step = np.linalg.solve(normal + damping[:, None, None] * _diag(diagonal), descent[..., None])[..., 0]
+            trial = grouped + step.reshape(self.n_points, 4, n)
+            trial_linear, trial_epipolar, trial_gradient = self.residuals(trial)
+            trial_cost = 0.5 * (
+                np.einsum("pkr,pkr->p", trial_linear, trial_linear)
+                + np.einsum("pe,pe->p", trial_epipolar, trial_epipolar)
+            )
+            better = trial_cost < cost
+            grouped = np.where(better[:, None, None], trial, grouped)
+            linear = np.where(better[:, None, None], trial_linear, linear)
+            epipolar = np.where(better[:, None], trial_epipolar, epipolar)
+            gradient = np.where(better[:, None, None], trial_gradient, gradient)
+            converged = np.abs(cost - trial_cost) <= 1e-10 * np.maximum(cost, 1e-300)
+            cost = np.where(better, trial_cost, cost)
+            damping = np.where(better, damping * 0.1, damping * 10.0)
+            if converged.all():
+                break
+        return self.jacobian_from_points(grouped)
+
+
+def _diag(diagonal: np.ndarray) -> np.ndarray:
+    """Batched diagonal matrices (P, s, s) from (P, s)."""
+    size = diagonal.shape[1]
+    out = np.zeros(diagonal.shape + (size,))
+    out[:, np.arange(size), np.arange(size)] = diagonal
+    return out

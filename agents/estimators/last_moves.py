@@ -1,0 +1,142 @@
+"""Estimators that solve eq. 2 over a set of stored moves: 3LAST, 3+REL, 10LASTW, 10+REL."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agents.estimators.base import JacobianEstimator, Move, check_choice
+from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT, MoveHistory
+from agents.linalg import DEFAULT_RCOND, safe_solve
+
+#: Valid values of ``selection``.
+SELECTIONS = ("last", "reliable")
+#: Valid values of ``weighting``.
+WEIGHTINGS = ("none", "reliability")
+
+
+class LastMovesEstimator(JacobianEstimator):
+    """Least squares over a set of stored moves (paper eq. 2), chosen by recency or reliability.
+
+    After every move the estimator stacks the selected moves' equations::
+
+        [ds_1^T; ...; ds_K^T] = [dq_1^T; ...; dq_K^T] J^T
+
+    (each row optionally multiplied by the move's reliability, eq. 12) and solves for ``J^T`` in
+    the least-squares sense. The paper's variants (section 3.3) are fixed options of this class
+    in :mod:`agents.registry`:
+
+    ========  ========  =============  ===========  ============
+    name      n_moves   selection      among_last   weighting
+    ========  ========  =============  ===========  ============
+    3LAST     3         ``"last"``     --           ``"none"``
+    3+REL     3         ``"reliable"`` 10           ``"none"``
+    10LASTW   10        ``"last"``     --           ``"reliability"``
+    10+REL    10        ``"reliable"`` None (all)   ``"none"``
+    ========  ========  =============  ===========  ============
+
+    Parameters
+    ----------
+    n_moves : int
+        How many moves to solve over (>= 1; >= n for a determined system). Default 3.
+    selection : {"last", "reliable"}
+        The ``n_moves`` most recent moves, or the most reliable ones (eq. 12) at the current
+        joint position. Default ``"last"``.
+    among_last : int or None
+        With ``selection="reliable"``: choose among this many most recent moves (None: among
+        every move of the episode). Default None.
+    weighting : {"none", "reliability"}
+        Whether each move's row is multiplied by its reliability. Default ``"none"``.
+    feature_error, reliable_increment, min_distance : float
+        R (px), F (px) and the Factor2 floor (mm/deg) of the reliability; see
+        :class:`agents.history.MoveHistory`.
+    rcond : float
+        Relative singular-value cut-off of the solve (see :func:`agents.linalg.safe_solve`).
+
+    Notes
+    -----
+    Numerical safety: the system is solved by a truncated SVD with the last good estimate as
+    prior, so directions the selected moves do not excite (moves all in one direction, a
+    common case in tracking) keep their previous value instead of becoming zero or huge. Moves
+    shorter than :data:`agents.estimators.base.MIN_JOINT_STEP` are not stored; after such a
+    move the estimate is unchanged. Before ``n`` independent moves are stored the same prior
+    fills the undetermined directions.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> J = np.arange(6.0).reshape(2, 3)
+    >>> estimator = LastMovesEstimator(n_moves=3)
+    >>> moves = [Move.between(np.zeros(3), np.zeros(2), dq, J @ dq) for dq in np.eye(3)]
+    >>> estimator.initialize(np.zeros((2, 3)), moves[:1])
+    >>> for move in moves[1:]:
+    ...     _ = estimator.update(move)
+    >>> bool(np.allclose(estimator.J, J))
+    True
+    """
+
+    def __init__(
+        self,
+        n_moves: int = 3,
+        selection: str = "last",
+        among_last: int | None = None,
+        weighting: str = "none",
+        feature_error: float = DEFAULT_FEATURE_ERROR,
+        reliable_increment: float = DEFAULT_RELIABLE_INCREMENT,
+        min_distance: float = DEFAULT_MIN_DISTANCE,
+        rcond: float = DEFAULT_RCOND,
+    ):
+        if isinstance(n_moves, bool) or not isinstance(n_moves, (int, np.integer)) or n_moves < 1:
+            raise ValueError(f"n_moves must be an integer >= 1, got {n_moves!r}")
+        valid_pool = among_last is None or (
+            isinstance(among_last, (int, np.integer)) and not isinstance(among_last, bool) and among_last >= n_moves
+        )
+        if not valid_pool:
+            raise ValueError(f"among_last must be None or an integer >= n_moves ({n_moves}), got {among_last!r}")
+        if not (isinstance(rcond, (int, float)) and 0.0 <= rcond < 1.0):
+            raise ValueError(f"rcond must be a number in [0, 1), got {rcond!r}")
+        self.n_moves = int(n_moves)
+        self.selection = check_choice("selection", selection, SELECTIONS)
+        self.among_last = None if among_last is None else int(among_last)
+        self.weighting = check_choice("weighting", weighting, WEIGHTINGS)
+        self.rcond = float(rcond)
+        self.history = MoveHistory(feature_error, reliable_increment, min_distance)
+        self.J = None
+
+    def reset(self) -> None:
+        """Forget the estimate and every stored move."""
+        self.J = None
+        self.history.clear()
+
+    def initialize(self, jacobian, moves: list[Move]) -> None:
+        """Start from ``jacobian`` and store the exploratory ``moves`` in the history."""
+        self.history.clear()
+        for move in moves:
+            self.history.add(move)
+        self.J = np.array(jacobian, dtype=float)
+
+    def selected(self, joints) -> np.ndarray:
+        """Indices into :attr:`history` of the moves the next solve uses, at joint position ``joints``."""
+        if self.selection == "last":
+            return self.history.last(self.n_moves)
+        return self.history.most_reliable(self.n_moves, joints, self.among_last)
+
+    def update(self, move: Move) -> np.ndarray:
+        """Store ``move`` and solve eq. 2 over the selected moves."""
+        if not self.history.add(move):
+            return self.J
+        joints = np.asarray(move.joints_after, dtype=float)
+        indices = self.selected(joints)
+        joint_steps = self.history.joint_steps[indices]
+        feature_steps = self.history.feature_steps[indices]
+        if self.weighting == "reliability":
+            weights = self.history.reliability(joints, indices)[:, None]
+            joint_steps, feature_steps = weights * joint_steps, weights * feature_steps
+        solution = self.solve(joint_steps, feature_steps, indices)
+        if solution is not None and np.isfinite(solution).all():
+            self.J = solution
+        return self.J
+
+    def solve(self, joint_steps, feature_steps, indices) -> np.ndarray | None:
+        """The Jacobian (m x n) from the stacked (weighted) rows of eq. 2, or None if unusable."""
+        transposed = safe_solve(joint_steps, feature_steps, self.rcond, prior=self.J.T)
+        return None if transposed is None else transposed.T
