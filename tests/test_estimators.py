@@ -1,0 +1,488 @@
+"""Unit tests of the Jacobian estimators, the move history and the registry, on synthetic moves."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.optimize
+
+import agents
+import vs_gym  # noqa: F401  (registers the environments)
+from agents.estimators import (
+    BroydenEstimator,
+    FundamentalMatrixEstimator,
+    KalmanEstimator,
+    LastMovesEstimator,
+    Move,
+    RLSEstimator,
+)
+from agents.estimators.base import MIN_JOINT_STEP
+from agents.estimators.fundmat import EpipolarProblem
+from agents.history import MoveHistory
+from agents.linalg import safe_solve
+
+M, N = 20, 3  # five points, three joints
+
+
+def constant_jacobian(seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).normal(0.0, 2.0, size=(M, N))
+
+
+def moves_of(jacobian, joint_steps, start=None, noise=0.0, seed=0):
+    """Moves along a path of joint steps for features s = s0 + J q (+ noise)."""
+    rng = np.random.default_rng(seed)
+    joints = np.zeros(N) if start is None else np.asarray(start, float)
+    features = 300.0 + jacobian @ joints + noise * rng.normal(size=len(jacobian))
+    moves = []
+    for step in np.asarray(joint_steps, float):
+        new_joints = joints + step
+        new_features = 300.0 + jacobian @ new_joints + noise * rng.normal(size=len(jacobian))
+        moves.append(Move.between(joints, features, new_joints, new_features))
+        joints, features = new_joints, new_features
+    return moves
+
+
+def random_steps(count, seed=1):
+    return np.random.default_rng(seed).normal(0.0, 1.0, size=(count, N))
+
+
+# --- linear algebra ------------------------------------------------------------------------
+def test_safe_solve_keeps_prior_in_undetermined_directions():
+    rng = np.random.default_rng(3)
+    truth = rng.normal(size=(N, 4))
+    direction = np.array([1.0, 2.0, -1.0])
+    matrix = np.outer(rng.normal(size=6), direction)  # every row along one direction: rank 1
+    prior = rng.normal(size=(N, 4))
+    solution = safe_solve(matrix, matrix @ truth, prior=prior)
+    unit = direction / np.linalg.norm(direction)
+    # Along the excited direction the data decides; orthogonally the prior is kept.
+    np.testing.assert_allclose(unit @ solution, unit @ truth, atol=1e-10)
+    projector = np.eye(N) - np.outer(unit, unit)
+    np.testing.assert_allclose(projector @ solution, projector @ prior, atol=1e-10)
+    # Well determined: the prior has no effect.
+    full = rng.normal(size=(8, N))
+    np.testing.assert_allclose(safe_solve(full, full @ truth, prior=prior), truth, atol=1e-10)
+    assert safe_solve(np.full((3, 3), np.nan), np.ones(3)) is None
+
+
+# --- reliability (eqs. 12-14) --------------------------------------------------------------
+def test_reliability_factors_match_hand_computed_values():
+    history = MoveHistory(feature_error=2.0, reliable_increment=10.0, min_distance=0.05)
+    # Move 1: q (0,0,0) -> (1,0,0), ds = (3, 4): ||ds|| = 5, Factor1 = 1 / (1 + |5 - 10| / 2) = 1/3.5.
+    assert history.add(Move.between([0, 0, 0], [0.0, 0.0], [1, 0, 0], [3.0, 4.0]))
+    # Move 2: (1,0,0) -> (1,2,0), ds = (6, 8): ||ds|| = 10, Factor1 = 1.
+    assert history.add(Move.between([1, 0, 0], [3.0, 4.0], [1, 2, 0], [9.0, 12.0]))
+    # Move 3: too short to store.
+    assert not history.add(Move.between([1, 2, 0], [9.0, 12.0], [1, 2, 0.0001], [9.1, 12.0]))
+    # Move 4: (1,2,0) -> (1,2,2), ds = (0, 16): Factor1 = 1 / (1 + 6 / 2) = 0.25.
+    assert history.add(Move.between([1, 2, 0], [9.0, 12.0], [1, 2, 2], [9.0, 28.0]))
+    assert len(history) == 3
+    np.testing.assert_allclose(history.factor1, [1 / 3.5, 1.0, 0.25])
+    current = np.array([1.0, 2.0, 1.0])  # the mid point of move 4
+    # Mid points (0.5,0,0), (1,1,0), (1,2,1): distances sqrt(0.25+4+1), sqrt(2), 0 -> floor 0.05.
+    expected_factor2 = [math.sqrt(5.25), math.sqrt(2.0), 0.05]
+    np.testing.assert_allclose(history.factor2(current), expected_factor2)
+    expected = np.array([1 / 3.5, 1.0, 0.25]) / expected_factor2
+    np.testing.assert_allclose(history.reliability(current), expected)
+    np.testing.assert_array_equal(history.most_reliable(2, current), np.argsort(-expected)[:2])
+    np.testing.assert_array_equal(history.most_reliable(5, current, among_last=2), [2, 1])
+    np.testing.assert_array_equal(history.last(2), [1, 2])
+
+
+def test_history_grows_beyond_its_initial_capacity():
+    history = MoveHistory()
+    jacobian = constant_jacobian()
+    moves = moves_of(jacobian, random_steps(150))
+    for move in moves:
+        history.add(move)
+    assert len(history) == 150
+    np.testing.assert_allclose(history.joint_steps, [move.joint_step for move in moves])
+    np.testing.assert_allclose(history.features_before, [move.features_before for move in moves])
+
+
+@pytest.mark.parametrize("option", ["feature_error", "reliable_increment", "min_distance"])
+@pytest.mark.parametrize("value", [0.0, -1.0, math.nan, "1"])
+def test_history_rejects_bad_parameters(option, value):
+    with pytest.raises(ValueError, match=option):
+        MoveHistory(**{option: value})
+
+
+# --- the last-moves family -----------------------------------------------------------------
+def test_3last_recovers_a_constant_jacobian_from_three_independent_moves():
+    jacobian = constant_jacobian()
+    estimator = LastMovesEstimator(n_moves=3)
+    estimator.initialize(np.zeros((M, N)), [])
+    for move in moves_of(jacobian, [[1.0, 0.2, 0.0], [0.0, 1.0, 0.3], [0.4, 0.0, -1.0]]):
+        estimator.update(move)
+    np.testing.assert_allclose(estimator.J, jacobian, atol=1e-10)
+
+
+def test_3last_uses_only_the_last_three_moves():
+    old, new = constant_jacobian(0), constant_jacobian(1)
+    estimator = agents.make("3LAST", joint_step_limit=[6, 3, 4]).estimator
+    estimator.initialize(old, moves_of(old, np.eye(3)))
+    for move in moves_of(old, random_steps(5)) + moves_of(new, random_steps(3, seed=2)):
+        estimator.update(move)
+    np.testing.assert_allclose(estimator.J, new, atol=1e-10)
+
+
+def test_10lastw_weights_rows_by_reliability():
+    rng = np.random.default_rng(4)
+    jacobian = constant_jacobian()
+    moves = moves_of(jacobian, random_steps(12), noise=0.5)
+    estimator = agents.make("10LASTW", joint_step_limit=[6, 3, 4]).estimator
+    estimator.initialize(rng.normal(size=(M, N)), moves[:2])
+    for move in moves[2:]:
+        estimator.update(move)
+    # Independent weighted least squares over the last ten moves.
+    last = moves[-10:]
+    current = last[-1].joints_after
+    factor1 = np.array([1 / (1 + abs(np.linalg.norm(m.feature_step) - 20.0) / 1.0) for m in last])
+    factor2 = np.array([max(np.linalg.norm(current - (m.joints_before + m.joints_after) / 2), 0.01) for m in last])
+    weights = factor1 / factor2
+    dq = np.array([m.joint_step for m in last]) * weights[:, None]
+    ds = np.array([m.feature_step for m in last]) * weights[:, None]
+    np.testing.assert_allclose(estimator.J, np.linalg.lstsq(dq, ds, rcond=None)[0].T, atol=1e-8)
+
+
+def test_10rel_solves_over_the_ten_most_reliable_moves():
+    jacobian = constant_jacobian()
+    moves = moves_of(jacobian, random_steps(25), noise=0.5)
+    estimator = agents.make("10+REL", joint_step_limit=[6, 3, 4]).estimator
+    estimator.initialize(np.zeros((M, N)), moves[:3])
+    for move in moves[3:]:
+        estimator.update(move)
+    current = moves[-1].joints_after
+    reliability = [
+        (1 / (1 + abs(np.linalg.norm(m.feature_step) - 20.0)))
+        / np.linalg.norm(current - (m.joints_before + m.joints_after) / 2)
+        for m in moves
+    ]
+    chosen = [moves[i] for i in np.argsort(reliability)[-10:]]
+    dq = np.array([m.joint_step for m in chosen])
+    ds = np.array([m.feature_step for m in chosen])
+    np.testing.assert_allclose(estimator.J, np.linalg.lstsq(dq, ds, rcond=None)[0].T, atol=1e-8)
+
+
+# --- Broyden -------------------------------------------------------------------------------
+def test_broyden_satisfies_the_secant_condition_after_each_update():
+    jacobian = constant_jacobian()
+    estimator = BroydenEstimator(alpha=1.0)
+    estimator.initialize(np.zeros((M, N)), [])
+    for move in moves_of(jacobian, random_steps(6), noise=0.3):
+        estimator.update(move)
+        np.testing.assert_allclose(estimator.J @ move.joint_step, move.feature_step, atol=1e-10)
+
+
+def test_broyden_alpha_scales_the_correction():
+    jacobian, start = constant_jacobian(0), constant_jacobian(1)
+    (move,) = moves_of(jacobian, random_steps(1))
+    estimator = BroydenEstimator(alpha=0.25)
+    estimator.initialize(start, [])
+    estimator.update(move)
+    before = start @ move.joint_step - move.feature_step
+    after = estimator.J @ move.joint_step - move.feature_step
+    np.testing.assert_allclose(after, 0.75 * before, atol=1e-10)
+    # Orthogonal to the move, J does not change (rank-one update).
+    orthogonal = np.linalg.svd(move.joint_step[None])[2][1]
+    np.testing.assert_allclose(estimator.J @ orthogonal, start @ orthogonal, atol=1e-10)
+
+
+# --- RLS -----------------------------------------------------------------------------------
+def test_rls_without_forgetting_equals_batch_least_squares():
+    jacobian = constant_jacobian()
+    # Exploratory moves as the agent makes them: each joint alone (P_0 = (dQ^T dQ)^-1 well below the bound).
+    moves = moves_of(jacobian, np.vstack([np.diag([1.5, 0.75, 1.0]), random_steps(12)]), noise=0.5)
+    exploration, rest = moves[:3], moves[3:]
+    estimator = RLSEstimator(forgetting_factor=1.0)
+    estimator.initialize(agents.base.Exploration.initial_jacobian(exploration), exploration)
+    for count, move in enumerate(rest, start=4):
+        estimator.update(move)
+        dq = np.array([m.joint_step for m in moves[:count]])
+        ds = np.array([m.feature_step for m in moves[:count]])
+        np.testing.assert_allclose(estimator.J, np.linalg.lstsq(dq, ds, rcond=None)[0].T, atol=1e-8)
+
+
+@pytest.mark.parametrize("forgetting_factor", [1.0, 0.9])
+def test_rls_equals_the_discounted_regularised_batch_solution(forgetting_factor):
+    # Minimising lam^k tr((J - J0) P0^-1 (J - J0)^T) + sum_i lam^(k-i) ||ds_i - J dq_i||^2 gives
+    # J_k = (lam^k J0 P0^-1 + sum lam^(k-i) ds_i dq_i^T) (lam^k P0^-1 + sum lam^(k-i) dq_i dq_i^T)^-1.
+    jacobian, start = constant_jacobian(0), constant_jacobian(1)
+    p0 = 2.0
+    moves = moves_of(jacobian, random_steps(12), noise=0.5)
+    estimator = RLSEstimator(forgetting_factor, initial_covariance=p0, max_covariance=1e12)
+    estimator.initialize(start, [])
+    for k in range(1, len(moves) + 1):
+        estimator.update(moves[k - 1])
+        discount = forgetting_factor ** np.arange(k - 1, -1, -1)
+        dq = np.array([m.joint_step for m in moves[:k]])
+        ds = np.array([m.feature_step for m in moves[:k]])
+        information = forgetting_factor**k * np.eye(N) / p0 + (dq * discount[:, None]).T @ dq
+        cross = forgetting_factor**k * start / p0 + (ds * discount[:, None]).T @ dq
+        np.testing.assert_allclose(estimator.J, np.linalg.solve(information, cross.T).T, atol=1e-8)
+        np.testing.assert_allclose(estimator.P, np.linalg.inv(information), rtol=1e-8)
+
+
+def test_rls_covariance_does_not_wind_up_on_moves_in_one_direction():
+    jacobian = constant_jacobian()
+    direction = np.array([1.0, 0.5, 0.0])
+    moves = moves_of(jacobian, np.tile(direction, (300, 1)), noise=0.5)
+    estimator = RLSEstimator(forgetting_factor=0.9, max_covariance=50.0)
+    estimator.initialize(jacobian, moves_of(jacobian, np.eye(3)))
+    for move in moves:
+        estimator.update(move)
+    assert np.linalg.eigvalsh(estimator.P).max() <= 50.0 + 1e-9
+    assert np.isfinite(estimator.J).all()
+
+
+# --- Kalman --------------------------------------------------------------------------------
+def test_kalman_matches_a_plain_matrix_kalman_filter_step_by_step():
+    rng = np.random.default_rng(7)
+    jacobian = constant_jacobian()
+    sigma, process, initial = 0.5, 1e-3, 0.7
+    estimator = KalmanEstimator(feature_noise_std=sigma, process_noise=process, initial_covariance=initial)
+    start = jacobian + rng.normal(0.0, 0.5, size=(M, N))
+    estimator.initialize(start, [])
+    x = start.reshape(-1).copy()  # rows of J concatenated
+    P = initial * np.eye(M * N)
+    R_eta, R_upsilon = process * np.eye(M * N), 2 * sigma**2 * np.eye(M)
+    for move in moves_of(jacobian, random_steps(8), noise=sigma):
+        C = scipy.linalg.block_diag(*([move.joint_step[None, :]] * M))  # (m, mn)
+        P_minus = P + R_eta
+        K = P_minus @ C.T @ np.linalg.inv(C @ P_minus @ C.T + R_upsilon)
+        P = (np.eye(M * N) - K @ C) @ P_minus
+        x = x + K @ (move.feature_step - C @ x)
+        estimator.update(move)
+        np.testing.assert_allclose(estimator.K, K, atol=1e-10)
+        np.testing.assert_allclose(estimator.P, P, atol=1e-10)
+        np.testing.assert_allclose(estimator.x, x, atol=1e-9)
+        np.testing.assert_allclose(estimator.J, x.reshape(M, N), atol=1e-9)
+
+
+def test_kalman_accepts_full_covariance_matrices():
+    rng = np.random.default_rng(8)
+    root = rng.normal(size=(M, M))
+    measurement = root @ root.T / M + 0.1 * np.eye(M)
+    estimator = KalmanEstimator(measurement_noise=measurement, process_noise=np.eye(M * N) * 1e-4)
+    estimator.initialize(constant_jacobian(), [])
+    np.testing.assert_allclose(estimator.R_upsilon, measurement)
+    estimator.update(moves_of(constant_jacobian(1), random_steps(1))[0])
+    assert np.isfinite(estimator.J).all()
+    with pytest.raises(ValueError, match="measurement_noise"):
+        bad = KalmanEstimator(measurement_noise=-np.eye(M))
+        bad.initialize(constant_jacobian(), [])
+
+
+# --- FUNDMAT -------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def rig_and_moves():
+    """Noisy moves of the simulated rig around one pose, with the calibrated F."""
+    env = gym.make("vs_gym/StereoTracking-v0", n_trajectories=1, noise_std=0.5)
+    unwrapped = env.unwrapped
+    unwrapped.reset(seed=0)
+    fundamental = unwrapped.calibrate(seed=3).fundamental_matrix
+    rig = unwrapped.rig
+    rng = np.random.default_rng(11)
+    start = np.array([5.0, 2.0, -4.0])
+    joints = [start]
+    for _ in range(24):
+        joints.append(joints[-1] + rng.normal(0.0, 1.0, size=3))
+    features = [rig.features(q) + rng.normal(0.0, 0.5, size=rig.n_features) for q in joints]
+    moves = [Move.between(joints[i], features[i], joints[i + 1], features[i + 1]) for i in range(len(joints) - 1)]
+    return rig, fundamental, moves, joints[-1]
+
+
+def run_estimator(estimator, moves):
+    estimator.initialize(agents.base.Exploration.initial_jacobian(moves[:3]), moves[:3])
+    for move in moves[3:]:
+        estimator.update(move)
+    return estimator.J
+
+
+def epipolar_distance_of_prediction(rig, fundamental, jacobian, joints, rng):
+    """Mean point-to-epipolar-line distance (px) of features predicted with J for random moves."""
+    features = rig.features(joints)
+    distances = []
+    for _ in range(20):
+        predicted = (features + jacobian @ rng.normal(0.0, 1.5, size=3)).reshape(2, -1, 2)
+        distances.append(vs_gym.cameras.epipolar_distances(fundamental, predicted[0], predicted[1]))
+    return float(np.mean(distances))
+
+
+def test_fundmat_without_epipolar_equations_is_10rel(rig_and_moves):
+    _, fundamental, moves, _ = rig_and_moves
+    plain = run_estimator(agents.make("10+REL", joint_step_limit=[6, 3, 4]).estimator, moves)
+    fundmat = agents.make("FUNDMAT", joint_step_limit=[6, 3, 4], fundamental_matrix=fundamental, epipolar_weight=0)
+    np.testing.assert_allclose(run_estimator(fundmat.estimator, moves), plain, atol=1e-12)
+
+
+@pytest.mark.parametrize("residual", ["distance", "algebraic"])
+def test_fundmat_satisfies_the_epipolar_constraint_better_than_10rel(rig_and_moves, residual):
+    rig, fundamental, moves, joints = rig_and_moves
+    weight = 3.0 if residual == "distance" else 50.0
+    plain = run_estimator(agents.make("10+REL", joint_step_limit=[6, 3, 4]).estimator, moves)
+    fundmat = run_estimator(
+        FundamentalMatrixEstimator(fundamental, epipolar_weight=weight, epipolar_residual=residual), moves
+    )
+    true_fundamental = rig.fundamental_matrix
+    plain_distance = epipolar_distance_of_prediction(rig, true_fundamental, plain, joints, np.random.default_rng(0))
+    fundmat_distance = epipolar_distance_of_prediction(rig, true_fundamental, fundmat, joints, np.random.default_rng(0))
+    assert fundmat_distance < 0.5 * plain_distance
+    # And the estimate is no worse than 10+REL's against the true Jacobian.
+    true = rig.jacobian(joints)
+    assert np.linalg.norm(fundmat - true) < np.linalg.norm(plain - true)
+
+
+@pytest.mark.parametrize("epipolar_moves", ["selected", "last"])
+def test_fundmat_levenberg_marquardt_reaches_scipys_minimum(rig_and_moves, epipolar_moves):
+    """Our batched LM with the analytic Jacobian against MINPACK's LM with finite differences."""
+    _, fundamental, moves, _ = rig_and_moves
+    estimator = FundamentalMatrixEstimator(
+        fundamental, epipolar_weight=3.0, epipolar_moves=epipolar_moves, max_iterations=50
+    )
+    run_estimator(estimator, moves[:-1])
+    linear_estimator = agents.make("10+REL", joint_step_limit=[6, 3, 4]).estimator
+    run_estimator(linear_estimator, moves[:-1])
+    estimator.update(moves[-1])
+    linear_estimator.update(moves[-1])
+    history = estimator.history
+    indices = estimator.selected(moves[-1].joints_after)
+    epipolar = indices if epipolar_moves == "selected" else np.array([len(history) - 1])
+    problem = EpipolarProblem(
+        fundamental,
+        history.joint_steps[indices],
+        history.feature_steps[indices],
+        history.joint_steps[epipolar],
+        history.features_before[epipolar],
+        3.0,
+        True,
+    )
+    reference = scipy.optimize.least_squares(
+        lambda x: problem.residual_vector(x.reshape(M, N)),
+        linear_estimator.J.ravel(),
+        method="lm",
+        xtol=1e-14,
+        ftol=1e-14,
+    )
+    np.testing.assert_allclose(estimator.J, reference.x.reshape(M, N), atol=1e-6)
+
+
+def test_epipolar_problem_cost_gradient_matches_finite_differences(rig_and_moves):
+    _, fundamental, moves, _ = rig_and_moves
+    dq = np.array([m.joint_step for m in moves[:10]])
+    ds = np.array([m.feature_step for m in moves[:10]])
+    before = np.array([m.features_before for m in moves[:10]])
+    problem = EpipolarProblem(fundamental, dq, ds, dq, before, 2.0, True)
+    jacobian = np.linalg.lstsq(dq, ds, rcond=None)[0].T + 0.1
+    # The analytic gradient of e (P, E, 4) times dq is the residual Jacobian; compare with central differences.
+    _, _, gradient = problem.residuals(problem.jacobian_by_point(jacobian))
+    analytic = np.einsum("per,ec->perc", gradient, dq)  # d(scaled e_pe) / d G_p[r, c]
+    grouped = problem.jacobian_by_point(jacobian)
+    step = 1e-6
+    for point, row, column in [(0, 0, 0), (2, 1, 2), (4, 3, 1), (1, 2, 0)]:
+        plus, minus = grouped.copy(), grouped.copy()
+        plus[point, row, column] += step
+        minus[point, row, column] -= step
+        numeric = (problem.residuals(plus)[1][point] - problem.residuals(minus)[1][point]) / (2 * step)
+        np.testing.assert_allclose(analytic[point, :, row, column], numeric, rtol=1e-6, atol=1e-9)
+
+
+def test_fundmat_requires_a_fundamental_matrix():
+    with pytest.raises(ValueError, match="fundamental_matrix"):
+        agents.make("FUNDMAT", joint_step_limit=[6, 3, 4])
+    with pytest.raises(ValueError, match="fundamental_matrix"):
+        FundamentalMatrixEstimator(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="epipolar_residual"):
+        FundamentalMatrixEstimator(np.eye(3), epipolar_residual="sampson")
+
+
+# --- numerical safety ----------------------------------------------------------------------
+#: F of a rectified pair (x2^T F x1 = v1 - v2): corresponding points share their image row.
+RECTIFIED = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def rectified_jacobian(seed: int = 0) -> np.ndarray:
+    """A constant J consistent with :data:`RECTIFIED`: each point's v rows equal in both cameras."""
+    jacobian = constant_jacobian(seed)
+    jacobian[M // 2 + 1 :: 2] = jacobian[1 : M // 2 : 2]
+    return jacobian
+
+
+def estimator_of(name):
+    options = {"fundamental_matrix": RECTIFIED, "jacobian_source": rectified_jacobian}
+    valid = agents.estimator_options(name)
+    return agents.make(name, joint_step_limit=[6, 3, 4], **{k: v for k, v in options.items() if k in valid}).estimator
+
+
+@pytest.mark.parametrize("name", agents.available())
+def test_repeated_moves_in_one_direction_give_a_finite_bounded_estimate(name):
+    jacobian = rectified_jacobian()
+    estimator = estimator_of(name)
+    estimator.initialize(jacobian, moves_of(jacobian, np.eye(3)))
+    for move in moves_of(jacobian, np.tile([0.7, 0.7, 0.0], (40, 1)), start=[3, 3, 3], noise=0.5):
+        estimator.update(move)
+        assert np.isfinite(estimator.J).all()
+    # Along the unexcited direction the estimate stays near the truth (no wild value).
+    assert np.linalg.norm(estimator.J @ np.array([0.0, 0.0, 1.0]) - jacobian[:, 2]) < 2.0
+
+
+@pytest.mark.parametrize("name", [n for n in agents.available() if n != "ORACLE"])
+def test_tiny_moves_leave_the_estimate_unchanged(name):
+    jacobian = constant_jacobian()
+    estimator = estimator_of(name)
+    estimator.initialize(jacobian, moves_of(jacobian, np.eye(3)))
+    before = estimator.J.copy()
+    (move,) = moves_of(jacobian, [[0.1 * MIN_JOINT_STEP, 0.0, 0.0]], noise=0.5)
+    estimator.update(move)
+    np.testing.assert_array_equal(estimator.J, before)
+
+
+# --- the registry and bad input ------------------------------------------------------------
+def test_available_lists_the_paper_order_then_oracle():
+    assert agents.available() == [
+        "3LAST",
+        "3+REL",
+        "10LASTW",
+        "10+REL",
+        "FUNDMAT",
+        "BROYDEN",
+        "RLS",
+        "KALMAN",
+        "ORACLE",
+    ]
+
+
+def test_unknown_agent_or_option_is_a_value_error_listing_the_valid_ones():
+    with pytest.raises(ValueError, match="10\\+REL"):
+        agents.make("11LAST", joint_step_limit=[6, 3, 4])
+    with pytest.raises(ValueError, match="forgetting_factor"):
+        agents.make("RLS", joint_step_limit=[6, 3, 4], lambda_=0.9)
+
+
+@pytest.mark.parametrize(
+    ("name", "option", "value"),
+    [
+        ("RLS", "forgetting_factor", 0.0),
+        ("RLS", "forgetting_factor", 1.5),
+        ("BROYDEN", "alpha", 0.0),
+        ("BROYDEN", "alpha", 2.0),
+        ("KALMAN", "feature_noise_std", -0.1),
+        ("KALMAN", "process_noise", -1.0),
+        ("10+REL", "feature_error", 0.0),
+    ],
+)
+def test_estimators_validate_their_parameters(name, option, value):
+    with pytest.raises(ValueError, match=option):
+        agents.make(name, joint_step_limit=[6, 3, 4], **{option: value})
+
+
+def test_user_options_reach_the_estimator():
+    agent = agents.make("RLS", joint_step_limit=[6, 3, 4], forgetting_factor=0.95)
+    assert agent.estimator.forgetting_factor == 0.95
+    agent = agents.make("KALMAN", joint_step_limit=[6, 3, 4], feature_noise_std=0.5)
+    agent.estimator.initialize(constant_jacobian(), [])
+    np.testing.assert_allclose(agent.estimator.R_upsilon, 0.5 * np.eye(M))
