@@ -1,7 +1,7 @@
 """The experiment layer: the only place where environments and agents meet.
 
 - :mod:`agents.experiments.harness`: build an agent for an env, run and score one episode;
-- :mod:`agents.experiments.compare`: the paper's comparison over agents, points, noise, seeds;
+- :mod:`agents.experiments.comparison`: the paper's comparison over agents, points, noise, seeds;
 - :mod:`agents.experiments.report`: cell statistics (mean, 95% CI) and Table 1's layout;
 - :mod:`agents.experiments.plots`: the figures, drawn with OpenCV;
 - :mod:`agents.experiments.paper_table`: the paper's Table 1;
@@ -13,7 +13,7 @@
 True
 """
 
-from agents.experiments.compare import CompareConfig, compare
+from agents.experiments.comparison import CompareConfig, compare
 from agents.experiments.harness import make_agent, make_env, run_episode
 from agents.experiments.report import aggregate, format_table
 

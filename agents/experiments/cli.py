@@ -14,10 +14,12 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
+from pathlib import Path
 
-from agents.experiments.compare import CompareConfig, compare
+from agents.experiments.comparison import CompareConfig, compare
 from agents.experiments.report import format_table
 from agents.laws import LAWS
 from vs_gym.imaging import FEATURE_MODES
@@ -136,8 +138,12 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     print(format_table(records, config, paper=args.paper))
     predict = sum(record["predict_time_s"] for record in records)
     env = sum(record["env_time_s"] for record in records)
+    computed = len(records)
+    if args.out:
+        summary = json.loads((Path(args.out) / "comparison.json").read_text())
+        computed = summary["timing"]["runs_computed"]
     print(
-        f"\n{len(records)} runs in {elapsed:.1f} s wall time "
+        f"\n{len(records)} runs ({computed} computed now, the others resumed from --out) in {elapsed:.1f} s wall time "
         f"(in the runs: {predict:.1f} s agents, {env:.1f} s environment; summed over processes)",
         file=sys.stderr,
     )

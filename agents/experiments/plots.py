@@ -66,6 +66,17 @@ def nice_ticks(low: float, high: float, count: int = 5) -> np.ndarray:
     return np.arange(first, high + step * 1e-9, step)
 
 
+def log_ticks(low_exponent: float, high_exponent: float) -> list[float]:
+    """Ticks 1, 2, 5 times the powers of ten between ``10**low_exponent`` and ``10**high_exponent``."""
+    ticks = []
+    for exponent in range(math.floor(low_exponent), math.ceil(high_exponent) + 1):
+        for mantissa in (1, 2, 5):
+            value = mantissa * 10.0**exponent
+            if 10**low_exponent <= value <= 10**high_exponent:
+                ticks.append(value)
+    return ticks
+
+
 def tick_label(value: float) -> str:
     """A tick value without trailing zeros."""
     return f"{value:.6g}" if abs(value) >= 1e-12 else "0"
@@ -245,11 +256,7 @@ def index_chart(cells: dict, index_name: str, agents: list[str], points: list[in
             v = math.log10(max(value, 10**low)) if logarithmic else value
             return top + plot_height * (1 - (v - low) / (high - low))
 
-        ticks = (
-            [10**t for t in nice_ticks(low, high, 5) if float(t).is_integer()]
-            if logarithmic
-            else nice_ticks(low, high, 5)
-        )
+        ticks = log_ticks(low, high) if logarithmic else nice_ticks(low, high, 5)
         for tick in ticks:
             y = int(round(y_of(tick)))
             cv2.line(image, (left, y), (left + plot_width, y), LIGHT_GREY, 1)

@@ -103,7 +103,7 @@ def format_number(value: float | None) -> str:
 
 
 def format_cell(cell: CellStats | None) -> str:
-    """``mean±ci``, with ``[k/n failed]`` when runs failed, ``FAILED k/n`` if none completed."""
+    """``mean±ci``; `` F`` (one run) or `` Fk/n`` when runs failed; ``FAILED k/n`` if none completed."""
     if cell is None:
         return "?"
     if cell.n_completed == 0:
@@ -112,14 +112,14 @@ def format_cell(cell: CellStats | None) -> str:
     if math.isfinite(cell.ci95):
         text += f"±{cell.ci95:.2g}"
     if cell.n_failed:
-        text += f" [{cell.n_failed}/{cell.n_runs} failed]"
+        text += " F" if cell.n_runs == 1 else f" F{cell.n_failed}/{cell.n_runs}"
     return text
 
 
 def display_name(agent: str) -> str:
     """Short name of an agent for tables: the file stem of an ``SB3:PATH`` entry."""
     if agent.startswith("SB3:"):
-        stem = agent[4:].replace("\\", "/").rsplit("/", 1)[-1]
+        stem = agent[4:].replace("\\", "/").rstrip("/").rsplit("/", 1)[-1]
         return "SB3:" + (stem[:-4] if stem.endswith(".zip") else stem)
     return agent
 
@@ -213,7 +213,7 @@ def format_table(records: list[dict], config=None, paper: bool = False, markdown
     Parameters
     ----------
     records : list of dict
-        Run records (:func:`agents.experiments.compare.compare`).
+        Run records (:func:`agents.experiments.compare`).
     config : CompareConfig, optional
         Fixes the order of agents, points and noise levels; default from the records.
     paper : bool
@@ -229,6 +229,7 @@ def format_table(records: list[dict], config=None, paper: bool = False, markdown
         f"Indices ({law} law, {trajectories} trajectories, {len(seeds)} seed(s)"
         + (": mean ± 95% CI" if len(seeds) > 1 else "")
         + "). Index 0 px; index 1 joint-space length/1000/trajectory (mm, deg mixed); index 2 joint-space error."
+        + " F: runs that failed (listed below); a cell's mean is over the runs that tracked every reference."
     )
     parts = [title, "", _render(header, rows, markdown)]
     if paper:
