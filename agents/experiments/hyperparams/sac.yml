@@ -1,0 +1,36 @@
+# SAC hyperparameters for vs-gym, in rl-zoo3's layout (hyperparams/sac.yml): one entry per env id.
+# Differences from rl-zoo3: values are plain YAML (no Python strings to eval): policy_kwargs is a
+# mapping (activation_fn by torch.nn name) and normalize is the VecNormalize keyword mapping.
+# Run-level keys: n_timesteps, n_envs, normalize, policy; every other key goes to SAC(...).
+#
+# Why these values (tracking: the stage must follow a reference that moves every period; the
+# classical optimum is a near-linear map q-step = J(q)^+ (2 e + delta s*), and each action
+# shows its effect in the very next error):
+vs_gym/StereoTracking-v0:
+  # About 30 min on one core of the project's 2-core machine (measured ~330 env steps/s with
+  # one gradient step per two env steps).
+  n_timesteps: 600000
+  policy: MlpPolicy
+  # Two envs: noise 0 and 0.5 px by default (TrainConfig.noise), so one policy serves both.
+  n_envs: 2
+  # Errors and reference steps are already scaled by the wrapper (10 px); VecNormalize evens out
+  # the 20 error coordinates vs. the joints. Rewards stay in px (the indices' unit); SAC's
+  # automatic entropy tuning copes with their scale.
+  normalize: {norm_obs: true, norm_reward: false}
+  learning_rate: 0.0003
+  buffer_size: 1000000
+  batch_size: 256
+  # A short horizon: an action is judged almost entirely by the next few errors, and a low
+  # discount makes the critic's targets far less noisy. 0.9 still values recovering from the
+  # reference jumps at the links between trajectories (several steps at the step limit).
+  gamma: 0.9
+  tau: 0.01
+  learning_starts: 10000
+  # One gradient step per vector step (two transitions): the 30-min budget is bound by
+  # gradient steps, and the environment is cheap (~20k steps/s), so more data per update.
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: auto
+  # The map is smooth but pose-dependent (the Jacobian varies over the workspace); 256x256 is
+  # rl-zoo3's default and fits in the time budget.
+  policy_kwargs: {net_arch: [256, 256]}

@@ -1,0 +1,203 @@
+"""RL layer: the observation wrapper, training with each algorithm, saving and reloading as an agent."""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+import torch  # noqa: E402
+
+import vs_gym  # noqa: E402, F401
+from agents.experiments import training  # noqa: E402
+from agents.sb3_agent import SB3Agent  # noqa: E402
+from vs_gym.metrics import EpisodeRecorder, summarize  # noqa: E402
+from vs_gym.stage import Stage  # noqa: E402
+from vs_gym.wrappers import ServoingObservation, servoing_observation  # noqa: E402
+
+torch.set_num_threads(1)
+
+TINY = {"n_points": 3, "n_trajectories": 1, "points_per_trajectory": 6}
+
+
+def tiny_env(noise_std=0.0):
+    return gym.make("vs_gym/StereoTracking-v0", noise_std=noise_std, **TINY)
+
+
+# --- the observation transform ---------------------------------------------------------------
+def test_servoing_observation_matches_elementwise_definition():
+    rng = np.random.default_rng(0)
+    features, desired, previous = (rng.uniform(0, 700, 12) for _ in range(3))
+    joints = np.array([-60.0, 0.0, 15.0])
+    lower, upper = [-60.0, -20.0, -30.0], [60.0, 20.0, 30.0]
+    flat = servoing_observation(
+        features, desired, previous, joints, joint_lower=lower, joint_upper=upper, feature_scale=4
+    )
+    expected = [(desired[i] - features[i]) / 4 for i in range(12)] + [(desired[i] - previous[i]) / 4 for i in range(12)]
+    expected += [-1.0, 0.0, 0.5]  # lower end, middle, three quarters of each range
+    assert flat.dtype == np.float32 and flat.shape == (27,)
+    np.testing.assert_allclose(flat, expected, rtol=1e-6)
+    batch = servoing_observation(
+        np.stack([features, desired]), np.stack([desired, desired]), np.stack([previous, desired]),
+        np.stack([joints, joints]), joint_lower=lower, joint_upper=upper, feature_scale=4,
+    )  # fmt: skip
+    np.testing.assert_array_equal(batch[0], flat)
+    np.testing.assert_array_equal(batch[1, :24], 0.0)
+
+
+def test_wrapper_follows_the_raw_env_and_remembers_the_previous_reference():
+    raw, wrapped = tiny_env(0.5), ServoingObservation(tiny_env(0.5), feature_scale=5.0)
+    observation, _ = raw.reset(seed=3)
+    flat, _ = wrapped.reset(seed=3)
+    assert wrapped.observation_space.contains(flat)
+    m = raw.unwrapped.rig.n_features
+    np.testing.assert_allclose(flat[:m], (observation["desired"] - observation["features"]) / 5.0, rtol=1e-6)
+    np.testing.assert_array_equal(flat[m : 2 * m], 0.0)  # no reference change at reset
+    action = np.array([0.2, -0.1, 0.05], dtype=np.float32)
+    for _ in range(raw.unwrapped.episode_length):
+        previous_desired = observation["desired"]
+        observation, reward, terminated, _, info = raw.step(action)
+        flat, wrapped_reward, wrapped_terminated, wrapped_truncated, _ = wrapped.step(action)
+        np.testing.assert_allclose(flat[m : 2 * m], (observation["desired"] - previous_desired) / 5.0, rtol=1e-6)
+        np.testing.assert_allclose(flat[2 * m :], observation["joints"] / np.array([60.0, 20.0, 30.0]), rtol=1e-6)
+        assert wrapped_reward == reward
+        if terminated:
+            break
+    # The references ran out: a time limit to a policy that does not see time.
+    assert "termination_reason" not in info and terminated
+    assert wrapped_truncated and not wrapped_terminated
+
+
+def test_losing_a_dot_costs_the_exit_penalty():
+    # The default workspace keeps every dot visible; a carriage range of +-300 mm does not.
+    wide = {
+        "stage": Stage(lower=(-300.0, -20.0, -30.0), upper=(300.0, 20.0, 30.0)),
+        **TINY,
+        "points_per_trajectory": 60,
+    }
+    raw = gym.make("vs_gym/StereoTracking-v0", **wide)
+    wrapped = ServoingObservation(gym.make("vs_gym/StereoTracking-v0", **wide), exit_penalty_steps=7.0)
+    raw.reset(seed=1)
+    wrapped.reset(seed=1)
+    push = np.array([1.0, 0.0, 0.0], dtype=np.float32)
+    for _ in range(100):
+        _, reward, terminated, _, info = raw.step(push)
+        _, wrapped_reward, wrapped_terminated, wrapped_truncated, _ = wrapped.step(push)
+        if terminated:
+            break
+    assert "termination_reason" in info
+    assert wrapped_terminated and not wrapped_truncated
+    assert wrapped_reward == pytest.approx(8.0 * reward) and reward < 0
+
+
+@pytest.mark.parametrize(("option", "value"), [("feature_scale", 0.0), ("exit_penalty_steps", -1.0)])
+def test_wrapper_rejects_invalid_options(option, value):
+    with pytest.raises(ValueError, match=option):
+        ServoingObservation(tiny_env(), **{option: value})
+
+
+# --- configuration ---------------------------------------------------------------------------
+def test_hyperparameter_files_and_cli_arguments():
+    for algo in ("sac", "td3", "ppo"):
+        assert training.load_hyperparams(algo, "vs_gym/StereoTracking-v0")["n_timesteps"] > 0
+    with pytest.raises(ValueError, match="env_id"):
+        training.load_hyperparams("sac", "CartPole-v1")
+    with pytest.raises(ValueError, match="algo"):
+        training.load_hyperparams("dqn", "vs_gym/StereoTracking-v0")
+    parser = argparse.ArgumentParser()
+    training.add_arguments(parser)
+    args = parser.parse_args(["--algo", "td3", "--noise", "0.5", "--hyperparams", "batch_size=64", "gamma=0.8"])
+    config = training.config_from_args(args)
+    assert (config.algo, config.noise, config.hyperparams) == ("td3", (0.5,), {"batch_size": 64, "gamma": 0.8})
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        training.config_from_args(parser.parse_args(["--hyperparams", "gamma"]))
+    with pytest.raises(ValueError, match="path"):
+        SB3Agent.load("/nonexistent/run")
+
+
+# --- train, save, reload ---------------------------------------------------------------------
+SMOKE = {
+    "sac": {"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [16, 16]}},
+    "td3": {"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [16, 16]}},
+    "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 2, "n_envs": 2, "policy_kwargs": {"net_arch": [16, 16]}},
+}
+
+
+def raw_and_flat_observations(n_steps, seed, observation_options):
+    """Raw observations of a run of random actions, and the wrapper's flat ones for the same run."""
+    raw, wrapped = tiny_env(0.5), ServoingObservation(tiny_env(0.5), observation_options["feature_scale"])
+    observations, flats, starts = [], [], []
+    observation, _ = raw.reset(seed=seed)
+    flat, _ = wrapped.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    start = True
+    for _ in range(n_steps):
+        observations.append(observation)
+        flats.append(flat)
+        starts.append(start)
+        action = rng.uniform(-0.3, 0.3, 3).astype(np.float32)
+        observation, _, terminated, truncated, _ = raw.step(action)
+        flat, _, wrapped_terminated, wrapped_truncated, _ = wrapped.step(action)
+        assert (terminated or truncated) == (wrapped_terminated or wrapped_truncated)
+        start = terminated or truncated
+        if start:
+            observation, _ = raw.reset()
+            flat, _ = wrapped.reset()
+    return observations, np.array(flats), starts
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
+def test_train_save_reload_gives_the_same_actions(algo, tmp_path):
+    config = training.TrainConfig(
+        algo=algo, timesteps=256, noise=(0.0, 0.5), seed=5, eval_freq=128, eval_trajectories=1,
+        out=str(tmp_path / algo), hyperparams=SMOKE[algo], **TINY,
+    )  # fmt: skip
+    model, venv, path = training.fit(config)
+    assert {"model.zip", "vecnormalize.pkl", "config.yaml", "evaluations.npz"} <= {p.name for p in path.iterdir()}
+    agent = SB3Agent.load(path)
+    assert agent.name == algo.upper() and agent.config["hyperparams"]["batch_size"] == SMOKE[algo]["batch_size"]
+    assert agent.config["training"]["env_steps_per_second"] > 0
+
+    # The in-memory model and normaliser on the wrapper's observations, against the reloaded
+    # agent on the raw observations of the same run (two episodes: the memory must reset).
+    observations, flats, starts = raw_and_flat_observations(20, seed=11, observation_options=agent.observation_options)
+    expected, _ = model.predict(venv.normalize_obs(flats), deterministic=True)
+    actions = np.array(
+        [agent.predict(obs, episode_start=[start])[0] for obs, start in zip(observations, starts, strict=True)]
+    )
+    assert sum(starts) == 3  # the tiny episodes last 9 steps
+    np.testing.assert_allclose(actions, expected, rtol=1e-5, atol=1e-6)
+    assert np.abs(expected).max() > 1e-3  # the policy's output is not trivially zero
+
+    # Batched observations of two environments give each environment's own actions.
+    batch = {key: np.stack([observations[5][key], observations[9][key]]) for key in observations[0]}
+    batched_actions, _ = SB3Agent.load(path).predict(batch, episode_start=[True, True])
+    np.testing.assert_allclose(
+        batched_actions, [SB3Agent.load(path).predict(observations[i])[0] for i in (5, 9)], rtol=1e-5, atol=1e-6
+    )
+
+    # The best model of the evaluation loads on its own.
+    assert SB3Agent.load(path / "best").predict(observations[0])[0].shape == (3,)
+
+    # One scored episode, by hand with the recorder and through the experiments harness.
+    env = tiny_env(0.5)
+    recorder = EpisodeRecorder(env.unwrapped.n_trajectories)
+    observation, info = env.reset(seed=21)
+    recorder.record(observation, info)
+    start, done, tracking_steps = True, False, 0
+    while not done:
+        action, _ = agent.predict(observation, episode_start=[start])
+        start = False
+        observation, _, terminated, truncated, info = env.step(action)
+        recorder.record(observation, info)
+        tracking_steps += info["phase"] == "tracking"
+        done = terminated or truncated
+    scores = summarize(recorder.log())
+    assert scores["tracking_steps"] == tracking_steps >= 1 and np.isfinite(scores["index_0"])
+    harness = pytest.importorskip("agents.experiments.harness")
+    result = harness.run_episode(env, harness.make_agent(f"SB3:{path / 'model.zip'}", env), seed=21)
+    assert result["index_0"] == pytest.approx(scores["index_0"])
+    assert result["tracking_steps"] == scores["tracking_steps"]

@@ -1,0 +1,149 @@
+"""Wrappers that adapt the servoing environments to reinforcement learning.
+
+The environments observe a dict of raw pixels and joint positions, which suits the classical
+controllers. A neural policy learns faster from a flat vector of well-scaled quantities in
+which the task is nearly translation invariant; :class:`ServoingObservation` provides it.
+The transform itself is the pure function :func:`servoing_observation`, so that a trained
+agent (``agents.sb3_agent.SB3Agent``) computes exactly what the wrapper computed, from the
+environment's raw observations.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+#: Default scale of the feature terms (px): tracking errors and reference steps are a few px.
+DEFAULT_FEATURE_SCALE = 10.0
+
+#: Default size of the penalty for losing a dot, in steps of the error at that moment.
+DEFAULT_EXIT_PENALTY_STEPS = 100.0
+
+
+def servoing_observation(
+    features,
+    desired,
+    previous_desired,
+    joints,
+    *,
+    joint_lower,
+    joint_upper,
+    feature_scale: float = DEFAULT_FEATURE_SCALE,
+) -> np.ndarray:
+    """The flat observation of :class:`ServoingObservation`, single or batched.
+
+    ``[(desired - features) / feature_scale, (desired - previous_desired) / feature_scale,
+    normalised joints]``: the feature error the controller must close, the reference's last
+    change (so that a policy can anticipate a moving reference, as the paper's predictive law
+    does with ``s*_k - s*_{k-1}``), and the joint positions mapped linearly from their ranges
+    to [-1, 1] (the image Jacobian depends on the pose, so the policy needs it).
+
+    Parameters
+    ----------
+    features, desired, previous_desired : array_like, shape (m,) or (n_envs, m)
+        Measured features, current and previous reference's features (px).
+    joints : array_like, shape (3,) or (n_envs, 3)
+        Joint positions ``(mm, deg, deg)``.
+    joint_lower, joint_upper : array_like, shape (3,)
+        Joint ranges ``(mm, deg, deg)`` (``env.unwrapped.rig.stage.lower_array`` and
+        ``upper_array``).
+    feature_scale : float
+        Pixels per unit of the feature terms (px, > 0).
+
+    Returns
+    -------
+    ndarray of float32, shape (2 m + 3,) or (n_envs, 2 m + 3)
+    """
+    features, desired, previous_desired, joints = (
+        np.asarray(value, dtype=np.float64) for value in (features, desired, previous_desired, joints)
+    )
+    lower, upper = np.asarray(joint_lower, dtype=np.float64), np.asarray(joint_upper, dtype=np.float64)
+    normalised_joints = 2.0 * (joints - lower) / (upper - lower) - 1.0
+    return np.concatenate(
+        [(desired - features) / feature_scale, (desired - previous_desired) / feature_scale, normalised_joints],
+        axis=-1,
+    ).astype(np.float32)
+
+
+class ServoingObservation(gym.Wrapper):
+    """Flat, scaled observations and an RL-ready episode end for the servoing environments.
+
+    Observation: :func:`servoing_observation` of the raw dict, a float32 ``Box`` of shape
+    ``(2 m + 3,)``; the previous reference is the current one at reset (no change yet), as
+    the classical agents assume.
+
+    Reward: the environment's (minus the mean centroid error, px), except when a dot leaves an
+    image: then the error of that step counts ``1 + exit_penalty_steps`` times. Without that
+    penalty, ending the episode would stop the negative rewards, and a policy could learn that
+    leaving the image is the cheapest way out of a large error.
+
+    Episode end: the tracking task ends when its references run out. The policy does not see
+    time, so to it that end is a time limit, not a terminal state: it is reported as
+    ``truncated`` (SB3 then bootstraps the value), while losing a dot stays ``terminated``.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A vs-gym servoing environment (its ``unwrapped.rig`` gives the joint ranges).
+    feature_scale : float
+        See :func:`servoing_observation` (px, > 0). Default 10.
+    exit_penalty_steps : float
+        Size of the penalty for losing a dot, in steps of the current error (>= 0). Default 100.
+
+    Attributes
+    ----------
+    observation_options : dict
+        The keyword arguments of :func:`servoing_observation` for this environment (plain
+        lists and floats, so they can be saved with a trained model).
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        feature_scale: float = DEFAULT_FEATURE_SCALE,
+        exit_penalty_steps: float = DEFAULT_EXIT_PENALTY_STEPS,
+    ):
+        super().__init__(env)
+        if not (isinstance(feature_scale, (int, float)) and math.isfinite(feature_scale) and feature_scale > 0):
+            raise ValueError(f"feature_scale must be a finite number > 0 (px), got {feature_scale!r}")
+        if not (isinstance(exit_penalty_steps, (int, float)) and math.isfinite(exit_penalty_steps)):
+            raise ValueError(f"exit_penalty_steps must be a finite number >= 0, got {exit_penalty_steps!r}")
+        if exit_penalty_steps < 0:
+            raise ValueError(f"exit_penalty_steps must be a finite number >= 0, got {exit_penalty_steps!r}")
+        stage = env.unwrapped.rig.stage
+        self.observation_options = {
+            "joint_lower": stage.lower_array.tolist(),
+            "joint_upper": stage.upper_array.tolist(),
+            "feature_scale": float(feature_scale),
+        }
+        self.exit_penalty_steps = float(exit_penalty_steps)
+        size = 2 * env.unwrapped.rig.n_features + stage.n_joints
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
+        self._previous_desired = None
+
+    def reset(self, *, seed=None, options=None):
+        observation, info = self.env.reset(seed=seed, options=options)
+        self._previous_desired = observation["desired"]
+        return self._transform(observation), info
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        if terminated and "termination_reason" in info:
+            reward = float(reward) * (1.0 + self.exit_penalty_steps)
+        elif terminated:
+            terminated, truncated = False, True
+        return self._transform(observation), reward, terminated, truncated, info
+
+    def _transform(self, observation) -> np.ndarray:
+        flat = servoing_observation(
+            observation["features"],
+            observation["desired"],
+            self._previous_desired,
+            observation["joints"],
+            **self.observation_options,
+        )
+        self._previous_desired = observation["desired"]
+        return flat
