@@ -61,6 +61,8 @@ class TrainConfig:
         Evaluation episodes per noise level.
     eval_trajectories : int
         Trajectories per evaluation episode.
+    time_limit_minutes : float or None
+        Stop training after this wall-clock time (min), whatever ``timesteps`` says.
     out : str
         Run directory.
     hyperparams : dict
@@ -81,6 +83,7 @@ class TrainConfig:
     eval_freq: int = 20_000
     eval_episodes: int = 1
     eval_trajectories: int = 10
+    time_limit_minutes: float | None = None
     out: str = "rl_runs/run"
     hyperparams: dict = field(default_factory=dict)
 
@@ -146,13 +149,15 @@ def build_model(algo: str, hyperparams: dict, venv, seed: int):
     return algorithm_class(algo)(policy, venv, seed=seed, device="cpu", policy_kwargs=policy_kwargs, **params)
 
 
-def progress_callback(total_timesteps: int, eval_callback=None, stream=None, log_interval: float = 30.0):
+def progress_callback(
+    total_timesteps: int, eval_callback=None, stream=None, log_interval: float = 30.0, time_limit_s: float | None = None
+):
     """A callback showing progress, throughput (env steps/s) and the last evaluation on stderr.
 
     SB3's own progress bar needs tqdm and rich; this one draws the experiments'
     :class:`agents.experiments.progress.ProgressBar` on a terminal, and otherwise (a log file)
     writes a plain line every ``log_interval`` seconds. It measures ``steps_per_second`` and
-    ``elapsed`` (s) for the saved configuration.
+    ``elapsed`` (s) for the saved configuration, and stops training after ``time_limit_s`` (s).
     """
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -171,7 +176,7 @@ def progress_callback(total_timesteps: int, eval_callback=None, stream=None, log
             if now - self.last_draw >= 1.0:
                 self.last_draw = now
                 self._show(now, log=now - self.last_log >= log_interval)
-            return True
+            return time_limit_s is None or now - self.start_time < time_limit_s
 
         def _on_training_end(self):
             self._show(time.perf_counter(), log=True)
@@ -262,13 +267,15 @@ def fit(config: TrainConfig):
             verbose=0,
         )
         callbacks.append(eval_callback)
-    progress = progress_callback(timesteps, eval_callback)
+    time_limit_s = None if config.time_limit_minutes is None else 60.0 * config.time_limit_minutes
+    progress = progress_callback(timesteps, eval_callback, time_limit_s=time_limit_s)
     callbacks.append(progress)
 
     model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks))
     saved["training"] = {
         "elapsed_seconds": round(float(progress.elapsed), 1),
         "env_steps_per_second": round(float(progress.steps_per_second), 1),
+        "trained_timesteps": int(model.num_timesteps),
         "final_eval_reward": None if eval_callback is None else float(eval_callback.last_mean_reward),
     }
     save_run(out, model, venv, saved)
@@ -294,6 +301,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-freq", type=int, default=defaults.eval_freq, help="env steps between evaluations")
     parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes, help="per noise level")
     parser.add_argument("--eval-trajectories", type=int, default=defaults.eval_trajectories)
+    parser.add_argument("--time-limit", type=float, default=None, metavar="MINUTES", help="stop training after this")
     parser.add_argument("--out", default=defaults.out, help="run directory")
     parser.add_argument(
         "--hyperparams", nargs="+", default=[], metavar="KEY=VALUE", help="override YAML entries (values in YAML)"
@@ -325,6 +333,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes,
         eval_trajectories=args.eval_trajectories,
+        time_limit_minutes=args.time_limit,
         out=args.out,
         hyperparams=overrides,
     )

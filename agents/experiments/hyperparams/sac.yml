@@ -7,9 +7,9 @@
 # classical optimum is a near-linear map q-step = J(q)^+ (2 e + delta s*), and each action
 # shows its effect in the very next error):
 vs_gym/StereoTracking-v0:
-  # About 30 min on one core of the project's 2-core machine (measured ~330 env steps/s with
-  # one gradient step per two env steps).
-  n_timesteps: 600000
+  # About 30 min on one core of the project's 2-core machine (~290 env steps/s measured with
+  # one gradient step per two env steps); `vs-gym train --time-limit 30` enforces the budget.
+  n_timesteps: 500000
   policy: MlpPolicy
   # Two envs: noise 0 and 0.5 px by default (TrainConfig.noise), so one policy serves both.
   n_envs: 2
@@ -31,6 +31,8 @@ vs_gym/StereoTracking-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: auto
-  # The map is smooth but pose-dependent (the Jacobian varies over the workspace); 256x256 is
-  # rl-zoo3's default and fits in the time budget.
-  policy_kwargs: {net_arch: [256, 256]}
+  # The map is smooth but pose-dependent (the Jacobian varies over the workspace): 128x128 is
+  # ample for a 43 -> 3 map, and runs 1.6x faster than rl-zoo3's 256x256 on one CPU thread
+  # (310 vs 190 env steps/s measured), so the budget buys more updates. (Not compared with
+  # 256x256 at equal wall-clock time.)
+  policy_kwargs: {net_arch: [128, 128]}
