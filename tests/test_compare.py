@@ -1,0 +1,356 @@
+"""The comparison harness, the ``vs-gym compare`` CLI and its outputs (small configurations)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy import stats
+
+import agents
+from agents.experiments import cli, harness, plots, report
+from agents.experiments.comparison import CSV_COLUMNS, CompareConfig, ResultStore, compare
+from agents.experiments.paper_table import paper_value
+from agents.experiments.progress import ProgressBar
+
+REPO = Path(__file__).resolve().parents[1]
+RUN_EPISODE = harness.run_episode
+SMALL = {"agents": ("ORACLE", "RLS"), "points": (3,), "noise": (0.5,), "trajectories": 2}
+
+
+def read_csv(path) -> list[dict]:
+    with open(path, newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def count_episodes(monkeypatch, fail_after: int | None = None) -> list:
+    """Patch the harness's run_episode to count calls (and raise KeyboardInterrupt after some)."""
+    calls = []
+
+    def counting(*args, **kwargs):
+        if fail_after is not None and len(calls) == fail_after:
+            raise KeyboardInterrupt
+        calls.append(args[2])
+        return RUN_EPISODE(*args, **kwargs)
+
+    monkeypatch.setattr(harness, "run_episode", counting)
+    return calls
+
+
+# --- end to end ---------------------------------------------------------------------------
+def test_cli_end_to_end_writes_every_output(tmp_path):
+    out = tmp_path / "results"
+    command = [sys.executable, "-m", "agents.experiments.cli", "compare", "--agents", "ORACLE,RLS", "--points", "3"]
+    command += ["--noise", "0,0.5", "--trajectories", "2", "--seeds", "2", "--jobs", "2", "--out", str(out), "--paper"]
+    environment = {**os.environ, "PYTHONPATH": str(REPO)}
+    result = subprocess.run(command, capture_output=True, text=True, env=environment, cwd=tmp_path, timeout=120)
+    assert result.returncode == 0, result.stderr
+
+    rows = read_csv(out / "runs.csv")
+    assert list(rows[0]) == list(CSV_COLUMNS)
+    assert sorted((r["agent"], r["noise"], r["seed"]) for r in rows) == sorted(
+        (a, n, s) for a in ("ORACLE", "RLS") for n in ("0.0", "0.5") for s in ("0", "1")
+    )
+    assert all(r["points"] == "3" and r["completed"] == "True" and r["failures"] == "0" for r in rows)
+
+    # A run redone in this process gives the same indices as the spawned worker did.
+    env = harness.make_env(3, 0.5, n_trajectories=2)
+    again = harness.run_episode(env, harness.make_agent("RLS", env, seed=1), seed=1)
+    stored = next(r for r in rows if (r["agent"], r["noise"], r["seed"]) == ("RLS", "0.5", "1"))
+    for name in ("index_0", "index_1", "index_2"):
+        assert float(stored[name]) == pytest.approx(again[name], rel=1e-12)
+
+    summary = json.loads((out / "comparison.json").read_text())
+    assert summary["config"]["agents"] == ["ORACLE", "RLS"]
+    assert summary["config"]["seeds"] == [0, 1] and summary["config"]["trajectories"] == 2
+    assert summary["versions"]["numpy"] == np.__version__
+    assert summary["timing"]["runs"] == 8 == summary["timing"]["runs_computed"]
+    assert len(summary["cells"]) == 3 * 2 * 2  # indices x agents x noise levels
+
+    for name in ("fig_index_0.png", "fig_index_1.png", "fig_index_2.png", "fig_joint_space_RLS.png"):
+        image = cv2.imread(str(out / name))
+        assert image is not None and image.ndim == 3 and image.shape[2] == 3 and min(image.shape[:2]) > 200
+    assert cv2.imread(str(out / "fig_joint_space_RLS.png")).shape[1] == 2 * 700  # one panel per noise level
+
+    lines = (out / "table.md").read_text().splitlines()
+    table = [line for line in lines if line.startswith("| ")]
+    header = [cell.strip() for cell in table[0].strip("|").split("|")]
+    assert header == ["index", "algorithm", "3 pts", "3 pts 0.5px"]
+    body = [[cell.strip() for cell in line.strip("|").split("|")] for line in table[1:]]
+    ours = [row for row in body if row[1] in ("ORACLE", "RLS")]
+    assert sorted((row[0], row[1]) for row in ours) == sorted((i, a) for i in "012" for a in ("ORACLE", "RLS"))
+    for row in ours:  # every cell: a mean with its confidence interval over the two seeds
+        for cell in row[2:]:
+            mean, half_width = cell.split("±")
+            assert float(mean) > 0 and float(half_width) >= 0
+    paper_rows = [row for row in body if row[1] == "(paper)"]
+    assert [row[3] for row in paper_rows] == [f"{paper_value(f'index_{i}', 'RLS', 3, 0.5):.3g}" for i in range(3)]
+    assert "3 pts 0.5px" in result.stdout and "Failures: 0 of 8 runs." in result.stdout
+
+
+def test_cli_rejects_invalid_arguments_naming_them(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["compare", "--points", "7", "--quiet"])
+    assert exit_info.value.code == 2
+    assert "points must be 2..5" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["compare", "--agents", "NOPE"])
+    assert "unknown agent 'NOPE'" in capsys.readouterr().err
+
+
+def test_parse_seeds_count_or_list():
+    assert cli.parse_seeds("3") == (0, 1, 2)
+    assert cli.parse_seeds("3,7") == (3, 7)
+    assert cli.parse_seeds("7,") == (7,)
+    with pytest.raises(ValueError, match="seeds"):
+        cli.parse_seeds("0")
+    with pytest.raises(ValueError, match="seeds"):
+        cli.parse_seeds("a")
+
+
+def test_train_fails_clearly_without_the_training_module(monkeypatch):
+    monkeypatch.setitem(sys.modules, "agents.experiments.training", None)
+    with pytest.raises(SystemExit, match="training"):
+        cli.main(["train"])
+
+
+def test_compare_does_not_import_stable_baselines3():
+    code = "import sys, agents.experiments.cli as c; c.build_parser(); print('stable_baselines3' in sys.modules)"
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)}
+    )
+    assert result.stdout.strip() == "False", result.stderr
+
+
+# --- pairing --------------------------------------------------------------------------------
+def test_agents_on_the_same_seed_see_the_same_references_and_noise(monkeypatch):
+    seen: dict[tuple, dict] = {}
+    original = harness.run_episode
+
+    def observed(env, agent, seed, on_step=None, **kwargs):
+        rig = env.unwrapped.rig
+        log = seen.setdefault((agent.name, seed), {"desired": [], "noise": [], "joints": []})
+
+        def record(observation, info):
+            log["joints"].append(observation["joints"].copy())
+            log["desired"].append(observation["desired"].copy())
+            log["noise"].append(observation["features"] - rig.features(observation["joints"]))
+            if on_step is not None:
+                on_step(observation, info)
+
+        return original(env, agent, seed, on_step=record, **kwargs)
+
+    monkeypatch.setattr(harness, "run_episode", observed)
+    compare(**{**SMALL, "seeds": (0, 1)}, jobs=1)
+    for seed in (0, 1):
+        oracle, rls = seen[("ORACLE", seed)], seen[("RLS", seed)]
+        assert len(oracle["noise"]) == len(rls["noise"]) == 3 + 2 * 30 + 1
+        np.testing.assert_array_equal(np.array(oracle["desired"]), np.array(rls["desired"]))
+        # Equal up to the rounding of measured - noise-free features at different poses.
+        np.testing.assert_allclose(np.array(oracle["noise"]), np.array(rls["noise"]), rtol=0, atol=1e-9)
+        # The agents moved differently: equal noise is not equal poses in disguise.
+        assert np.abs(np.array(oracle["joints"]) - np.array(rls["joints"])).max() > 1e-3
+        assert np.abs(np.array(oracle["noise"])).mean() > 0.3  # 0.5 px added, 0.1 px detection
+    assert not np.allclose(np.array(seen[("RLS", 0)]["noise"]), np.array(seen[("RLS", 1)]["noise"]))
+    assert not np.allclose(np.array(seen[("RLS", 0)]["desired"]), np.array(seen[("RLS", 1)]["desired"]))
+
+
+def test_make_agent_gives_weak_calibration_noise_level_and_oracle_only_truth(monkeypatch):
+    built = {}
+
+    def capture(name, joint_step_limit, law="predictive", **options):
+        built[name] = (np.asarray(joint_step_limit), law, options)
+
+    monkeypatch.setattr(agents, "make", capture)
+    env = harness.make_env(5, 0.5, n_trajectories=1)
+    for name in ("ORACLE", "FUNDMAT", "KALMAN", "RLS"):
+        harness.make_agent(name, env, law="proportional", seed=3)
+    for limit, law, _ in built.values():
+        np.testing.assert_array_equal(limit, env.unwrapped.joint_step_limit)
+        assert law == "proportional"
+    assert built["ORACLE"][2]["jacobian_source"] == env.unwrapped.true_jacobian
+    assert all("jacobian_source" not in built[name][2] for name in ("FUNDMAT", "KALMAN", "RLS"))
+    estimated = built["FUNDMAT"][2]["fundamental_matrix"]
+    expected = env.unwrapped.calibrate(seed=harness.calibration_seed(3)).fundamental_matrix
+    np.testing.assert_array_equal(estimated, expected)
+    true = env.unwrapped.rig.fundamental_matrix
+    true = true / np.linalg.norm(true)
+    assert min(np.linalg.norm(estimated - true), np.linalg.norm(estimated + true)) > 1e-6  # not the true F
+    for name in ("FUNDMAT", "KALMAN", "RLS"):
+        options = built[name][2]
+        if "feature_noise_std" in agents.estimator_options(name):
+            assert options["feature_noise_std"] == pytest.approx(math.sqrt(0.5**2 + 0.1**2))
+        else:
+            assert "feature_noise_std" not in options
+
+
+# --- resumption and interruption -------------------------------------------------------------
+def test_rerun_over_the_same_out_recomputes_nothing(tmp_path, monkeypatch):
+    first = compare(**SMALL, out=tmp_path, jobs=1)
+    rows = read_csv(tmp_path / "runs.csv")
+    calls = count_episodes(monkeypatch)
+    second = compare(**SMALL, out=tmp_path, jobs=1)
+    assert calls == []
+    assert read_csv(tmp_path / "runs.csv") == rows
+    assert second == first
+    # One more seed: only its runs are computed.
+    third = compare(**{**SMALL, "seeds": (0, 1)}, out=tmp_path, jobs=1)
+    assert calls == [1, 1] and len(third) == 4 and len(read_csv(tmp_path / "runs.csv")) == 4
+
+
+def test_interrupted_run_keeps_finished_rows_and_a_rerun_completes(tmp_path, monkeypatch):
+    config = {**SMALL, "noise": (0.0, 0.5), "seeds": (0, 1)}  # 8 runs
+    count_episodes(monkeypatch, fail_after=3)
+    with pytest.raises(KeyboardInterrupt):
+        compare(**config, out=tmp_path, jobs=1)
+    assert len(read_csv(tmp_path / "runs.csv")) == 3
+    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 3
+    calls = count_episodes(monkeypatch)
+    records = compare(**config, out=tmp_path, jobs=1)
+    assert len(calls) == 5 and len(records) == 8 and len(read_csv(tmp_path / "runs.csv")) == 8
+
+
+def test_a_torn_last_line_of_a_killed_run_is_redone(tmp_path, monkeypatch):
+    compare(**SMALL, out=tmp_path, jobs=1)
+    lines = (tmp_path / "runs.jsonl").read_text().splitlines(keepends=True)
+    (tmp_path / "runs.jsonl").write_text(lines[0] + lines[1][: len(lines[1]) // 2])
+    assert len(ResultStore(tmp_path).records) == 1
+    calls = count_episodes(monkeypatch)
+    compare(**SMALL, out=tmp_path, jobs=1)
+    assert len(calls) == 1
+    assert [json.loads(line)["agent"] for line in (tmp_path / "runs.jsonl").read_text().splitlines()] == [
+        json.loads(lines[0])["agent"],
+        json.loads(lines[1])["agent"],
+    ]
+
+
+# --- failures are counted and shown ---------------------------------------------------------
+class ConstantAgent:
+    """Always the same action: drives the stage off its path."""
+
+    def __init__(self, action):
+        self.action = np.asarray(action, dtype=np.float32)
+        self.name = "CONSTANT"
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return self.action, state
+
+
+def test_failures_are_counted_and_reported():
+    env = harness.make_env(3, 0.0, n_trajectories=3)
+    non_finite = harness.run_episode(env, ConstantAgent([np.nan, 0, 0]), seed=0)
+    assert non_finite["failures"] == 1 and not non_finite["completed"]
+    assert "non-finite action at step 1" in non_finite["failure_reason"]
+    assert non_finite["tracking_steps"] == 0 and math.isnan(non_finite["index_0"])
+    # Full speed on every joint: the stage ends at its limits, far from the references.
+    runaway = harness.run_episode(env, ConstantAgent([1, 1, 1]), seed=0)
+    assert runaway["failures"] == 1 and "runaway" in runaway["failure_reason"]
+    good = harness.run_episode(env, harness.make_agent("ORACLE", env), seed=0)
+    assert good["failures"] == 0 and good["completed"] and good["failure_reason"] == ""
+
+    base = {"points": 3, "noise": 0.0, "law": "predictive", "feature_mode": "projected", "trajectories": 3}
+    records = [
+        {**base, **non_finite, "agent": "CONSTANT", "seed": 0},
+        {**base, **runaway, "agent": "CONSTANT", "seed": 1},
+        {**base, **good, "agent": "ORACLE", "seed": 0},
+    ]
+    cell = report.aggregate(records)[("index_2", "CONSTANT", 3, 0.0)]
+    assert cell.n_runs == 2 and cell.n_failed == 2
+    assert cell.n_completed == int(runaway["completed"])  # the cut-short run is not averaged in
+    text = report.format_table(records)
+    assert ("F2/2" if runaway["completed"] else "FAILED 2/2") in text
+    assert "Failures: 2 of 3 runs." in text and "non-finite action" in text and "runaway" in text
+    only_cut_short = report.format_table(records[:1] + records[2:])
+    assert "FAILED 1/1" in only_cut_short
+
+
+def test_runaway_steps_are_a_failure_even_when_the_run_completes():
+    env = harness.make_env(3, 0.0, n_trajectories=2)
+    record = harness.run_episode(env, harness.make_agent("ORACLE", env), seed=0, runaway_feature_error_px=1e-3)
+    assert record["completed"] and record["failures"] == 1
+    assert record["runaway_steps"] == record["steps"]  # every step's error exceeds a tiny threshold
+
+
+# --- statistics, paper table, progress, plots ------------------------------------------------
+def test_confidence_interval_is_students_t():
+    values = [1.0, 2.5, 2.0, 4.0, 3.1]
+    mean, half_width = report.confidence_interval(values)
+    low, high = stats.t.interval(0.95, len(values) - 1, loc=np.mean(values), scale=stats.sem(values))
+    assert mean == pytest.approx((low + high) / 2) and half_width == pytest.approx((high - low) / 2)
+    assert math.isnan(report.confidence_interval([1.0])[1])
+
+
+def test_paper_table_values_as_printed_in_the_paper():
+    assert paper_value("index_0", "KALMAN", 2, 0.0) == 16.0
+    assert paper_value("index_1", "3LAST", 2, 0.5) == 2.22
+    assert paper_value("index_2", "FUNDMAT", 5, 0.5) == 0.29
+    assert paper_value("index_2", "3LAST", 2, 0.5) == 7.08
+    assert paper_value("index_2", "ORACLE", 5, 0.5) is None
+    assert paper_value("index_2", "RLS", 5, 0.3) is None
+
+
+def test_config_validation_names_the_argument():
+    with pytest.raises(ValueError, match="noise"):
+        CompareConfig(noise=(-1.0,))
+    with pytest.raises(ValueError, match="trajectories"):
+        CompareConfig(trajectories=0)
+    with pytest.raises(ValueError, match="law"):
+        CompareConfig(law="fast")
+    with pytest.raises(ValueError, match="jobs"):
+        compare(agents=["ORACLE"], points=[2], noise=[0.0], trajectories=1, jobs=0)
+    assert CompareConfig(agents=["SB3:some/model"]).agents == ("SB3:some/model",)
+
+
+def test_progress_bar_draws_on_a_terminal_only():
+    stream = io.StringIO()
+    ProgressBar(4, stream=stream).update("x")
+    assert stream.getvalue() == ""  # a StringIO is not a terminal
+    bar = ProgressBar(4, enabled=True, stream=stream)
+    bar.update("FUNDMAT 5 pts")
+    bar.update("RLS 5 pts")
+    bar.close()
+    assert "2/4" in stream.getvalue() and "RLS 5 pts" in stream.getvalue() and stream.getvalue().endswith("\n")
+
+
+def test_joint_space_panel_draws_references_red_at_their_projection():
+    rng = np.random.default_rng(0)
+    lower, upper = np.array([-60.0, -20.0, -30.0]), np.array([60.0, 20.0, 30.0])
+    references = lower + (upper - lower) * rng.uniform(0.2, 0.8, size=(40, 3))
+    path = {
+        "joints": references + 0.5,
+        "references": references,
+        "lower": lower,
+        "upper": upper,
+        "joint_names": np.array(["carriage", "tilt", "roll"]),
+        "joint_units": np.array(["mm", "deg", "deg"]),
+    }
+    image = plots.joint_space_panel("test", path)
+    # The projection of a point: unit cube, then the view's right and up vectors (matplotlib's view).
+    azimuth, elevation = math.radians(-60), math.radians(25)
+    right = np.array([-math.sin(azimuth), math.cos(azimuth), 0])
+    up = np.array(
+        [-math.cos(azimuth) * math.sin(elevation), -math.sin(azimuth) * math.sin(elevation), math.cos(elevation)]
+    )
+    centred = (references - lower) / (upper - lower) - 0.5
+    pixels = np.array([350, 320]) + 0.46 * 700 * np.stack([centred @ right, -(centred @ up)], axis=1)
+    for u, v in np.round(pixels).astype(int):
+        b, g, r = image[v, u].astype(int)
+        assert r > 150 and b < 120 and g < 120, (u, v, image[v, u])
+    blue = (image[..., 0] > 150) & (image[..., 2] < 100)
+    assert blue.sum() > 100
+
+
+def test_nice_ticks_are_round_and_cover_the_range():
+    np.testing.assert_allclose(plots.nice_ticks(-60, 60, 4), [-50, 0, 50])  # step 30 rounds up to 50
+    np.testing.assert_allclose(plots.nice_ticks(-20, 20, 4), [-20, -10, 0, 10, 20])
+    np.testing.assert_allclose(plots.nice_ticks(0, 1, 5), [0, 0.2, 0.4, 0.6, 0.8, 1.0])
+    assert plots.log_ticks(math.log10(0.3), math.log10(30)) == [0.5, 1, 2, 5, 10, 20]
