@@ -50,7 +50,9 @@ class LastMovesEstimator(JacobianEstimator):
         R (px), F (px) and the Factor2 floor (mm/deg) of the reliability; see
         :class:`agents.history.MoveHistory`.
     rcond : float
-        Relative singular-value cut-off of the solve (see :func:`agents.linalg.safe_solve`).
+        Relative singular-value cut-off of the solve (see :func:`agents.linalg.safe_solve`),
+        in [0, 1). Default 1e-6: only numerical safety, so the paper's estimators stay as the
+        paper states them (plain least squares).
 
     Notes
     -----
@@ -60,6 +62,12 @@ class LastMovesEstimator(JacobianEstimator):
     shorter than :data:`agents.estimators.base.MIN_JOINT_STEP` are not stored; after such a
     move the estimate is unchanged. Before ``n`` independent moves are stored the same prior
     fills the undetermined directions.
+
+    A larger ``rcond`` is a regularisation, not the paper's method. Measured (5 points, 10
+    trajectories, seeds 0-2, Index 0 noise-free / with 0.5 px noise; ORACLE 14.6 / 37.8):
+    3LAST 129 / 366 at the default, 78 / 324 at 1e-2, 17 / 137 at 0.1; 10+REL is unaffected
+    (15.1 / 39.9 up to 3e-2). Three successive moves along a smooth trajectory nearly point
+    the same way, which is the weakness of 3LAST the paper names.
 
     Examples
     --------
