@@ -138,12 +138,12 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     print(format_table(records, config, paper=args.paper))
     predict = sum(record["predict_time_s"] for record in records)
     env = sum(record["env_time_s"] for record in records)
-    computed = len(records)
+    runs = f"{len(records)} runs"
     if args.out:
         summary = json.loads((Path(args.out) / "comparison.json").read_text())
-        computed = summary["timing"]["runs_computed"]
+        runs += f" ({summary['timing']['runs_computed']} computed now, the others resumed from --out)"
     print(
-        f"\n{len(records)} runs ({computed} computed now, the others resumed from --out) in {elapsed:.1f} s wall time "
+        f"\n{runs} in {elapsed:.1f} s wall time "
         f"(in the runs: {predict:.1f} s agents, {env:.1f} s environment; summed over processes)",
         file=sys.stderr,
     )

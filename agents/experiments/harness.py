@@ -180,7 +180,8 @@ def run_episode(
         if "termination_reason" in info:
             reasons.append(f"{info['termination_reason']} at step {steps}")
     if runaway_steps:
-        reasons.append(f"runaway: mean centroid error above {runaway_feature_error_px:g} px in {runaway_steps} steps")
+        steps_text = "1 step" if runaway_steps == 1 else f"{runaway_steps} steps"
+        reasons.append(f"runaway: mean centroid error above {runaway_feature_error_px:g} px in {steps_text}")
     try:
         scores = summarize(recorder.log())
     except ValueError:  # the episode ended before tracking started
