@@ -55,10 +55,10 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
         equation holds for every move, and ten moves give ten times the constraints on the
         same unknowns.
     max_iterations : int
-        Levenberg-Marquardt iterations (>= 1). Default 4: the residuals are almost linear in J
-        (the quadratic term of eq. 20 only involves F's upper-left 2 x 2 block, which is tiny
-        in pixel coordinates), so Gauss-Newton converges in one or two steps from the linear
-        solution.
+        Most Levenberg-Marquardt iterations (>= 1). Default 4: the residuals are almost linear
+        in J (the quadratic term of eq. 20 only involves F's upper-left 2 x 2 block, which is
+        tiny in pixel coordinates), so from the linear solution LM meets its tolerance
+        (relative cost change 1e-6) in two or three iterations.
     n_moves, among_last, feature_error, reliable_increment, min_distance, rcond
         As for :class:`agents.estimators.last_moves.LastMovesEstimator` (FUNDMAT: 10 moves,
         the most reliable of all).
@@ -75,21 +75,25 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
     10+REL (no epipolar rows)      0.567 +- 0.014
     algebraic, w 1, selected       0.564 +- 0.014
     algebraic, w 1, last           0.567 +- 0.013
-    algebraic, w 16, selected      0.549 +- 0.012
+    algebraic, w 16, selected      0.548 +- 0.013
     distance, w 1, selected        0.540 +- 0.012
     distance, w 1, last            0.553 +- 0.010
-    **distance, w 3, selected**    0.537 +- 0.011
+    **distance, w 3, selected**    0.536 +- 0.010
     distance, w 3, last            0.544 +- 0.008
-    distance, w 10, selected       0.538 +- 0.007
+    distance, w 10, selected       0.536 +- 0.010
     distance, w 10, last           0.541 +- 0.010
+    distance, w 30, selected       0.538 +- 0.009
+    distance, w 100, selected      0.585 +- 0.017
     ORACLE (true J)                0.523 +- 0.008
     =============================  ===============
 
     The pixel-distance scaling serves better than the algebraic value at its literal weight
     (which hardly changes 10+REL's estimate), writing eq. 20 for each of the ten moves
-    better than for the last one only, and weights 3-10 are equivalent; much larger weights
-    hurt (30 doubled Index 2 on seeds 0-3: F's calibration error and the change of J over
-    the ten moves then outweigh the measured feature changes).
+    better than for the last one only, and weights 3-30 are equivalent; much larger weights
+    hurt (100: F's calibration error and the change of J over the ten moves then outweigh
+    the measured feature changes). The gain over 10+REL is modest here because with the
+    true J (ORACLE) Index 2 is 0.523: most of the error is the law's response to the noise,
+    not the Jacobian's.
 
     The problem separates by point: each point's 4 n Jacobian entries appear only in its own
     four feature rows and its own epipolar equations. The solver runs one small LM per point,
@@ -225,58 +229,61 @@ class EpipolarProblem:
     def cost(self, grouped: np.ndarray) -> np.ndarray:
         """Half the sum of squared residuals, per point (P,)."""
         linear, epipolar, _ = self.residuals(grouped)
-        return 0.5 * (np.einsum("pkr,pkr->p", linear, linear) + np.einsum("pe,pe->p", epipolar, epipolar))
+        return self._cost(linear, epipolar)
 
     def residual_vector(self, jacobian: np.ndarray) -> np.ndarray:
         """Every residual of the problem as one vector (for checks against a generic solver)."""
         linear, epipolar, _ = self.residuals(self.jacobian_by_point(jacobian))
         return np.concatenate([linear.ravel(), epipolar.ravel()])
 
-    def levenberg_marquardt(self, initial: np.ndarray, max_iterations: int) -> np.ndarray:
-        """Minimise the cost from ``initial`` (m x n); returns the refined J (m x n)."""
+    def levenberg_marquardt(self, initial: np.ndarray, max_iterations: int, tolerance: float = 1e-6) -> np.ndarray:
+        """Minimise the cost from ``initial`` (m x n); returns the refined J (m x n).
+
+        Stops after ``max_iterations`` or when every point's cost changed by less than
+        ``tolerance`` relatively in the last accepted step (the solution then moves by far
+        less than the noise; the residuals are nearly linear, so this usually takes two).
+        """
         n = self.n_joints
         size = 4 * n
+        diagonal_index = np.arange(size)
         grouped = self.jacobian_by_point(initial)
         # The linear residuals' Gauss-Newton matrix is I_4 (x) dQ^T dQ for every point.
         linear_normal = np.kron(np.eye(4), self.linear_normal)
         linear, epipolar, gradient = self.residuals(grouped)
-        cost = 0.5 * (np.einsum("pkr,pkr->p", linear, linear) + np.einsum("pe,pe->p", epipolar, epipolar))
+        cost = self._cost(linear, epipolar)
         damping = None
+        self.iterations = 0
         for _ in range(max_iterations):
+            self.iterations += 1
             # Rows of the residual Jacobian of the epipolar equations: c * outer(de/dG_row, dq).
-            rows = np.einsum("per,ec->perc", gradient, self.epipolar_joint_steps).reshape(
+            rows = (gradient[..., :, None] * self.epipolar_joint_steps[None, :, None, :]).reshape(
                 self.n_points, -1, size
             )  # (P, E, 4n)
-            normal = linear_normal + np.einsum("pei,pej->pij", rows, rows)
-            descent = np.einsum("pkr,kc->prc", linear, self.joint_steps).reshape(self.n_points, size) - np.einsum(
+            normal = linear_normal + np.matmul(rows.transpose(0, 2, 1), rows)
+            descent = np.matmul(linear.transpose(0, 2, 1), self.joint_steps).reshape(self.n_points, size) - np.einsum(
                 "pei,pe->pi", rows, epipolar
             )
-            diagonal = np.maximum(np.einsum("pii->pi", normal), 1e-12)
+            diagonal = np.maximum(normal[:, diagonal_index, diagonal_index], 1e-12)
             if damping is None:
-                damping = 1e-3 * diagonal.max(axis=1)
-            step = np.linalg.solve(normal + damping[:, None, None] * _diag(diagonal), descent[..., None])[..., 0]
+                damping = np.full(self.n_points, 1e-3)  # Marquardt's scaling: relative to diag(H)
+            normal[:, diagonal_index, diagonal_index] += damping[:, None] * diagonal
+            step = np.linalg.solve(normal, descent[..., None])[..., 0]
             trial = grouped + step.reshape(self.n_points, 4, n)
             trial_linear, trial_epipolar, trial_gradient = self.residuals(trial)
-            trial_cost = 0.5 * (
-                np.einsum("pkr,pkr->p", trial_linear, trial_linear)
-                + np.einsum("pe,pe->p", trial_epipolar, trial_epipolar)
-            )
+            trial_cost = self._cost(trial_linear, trial_epipolar)
             better = trial_cost < cost
             grouped = np.where(better[:, None, None], trial, grouped)
             linear = np.where(better[:, None, None], trial_linear, linear)
             epipolar = np.where(better[:, None], trial_epipolar, epipolar)
             gradient = np.where(better[:, None, None], trial_gradient, gradient)
-            converged = np.abs(cost - trial_cost) <= 1e-10 * np.maximum(cost, 1e-300)
+            converged = better & (cost - trial_cost <= tolerance * cost)
             cost = np.where(better, trial_cost, cost)
             damping = np.where(better, damping * 0.1, damping * 10.0)
             if converged.all():
                 break
         return self.jacobian_from_points(grouped)
 
-
-def _diag(diagonal: np.ndarray) -> np.ndarray:
-    """Batched diagonal matrices (P, s, s) from (P, s)."""
-    size = diagonal.shape[1]
-    out = np.zeros(diagonal.shape + (size,))
-    out[:, np.arange(size), np.arange(size)] = diagonal
-    return out
+    @staticmethod
+    def _cost(linear: np.ndarray, epipolar: np.ndarray) -> np.ndarray:
+        """Half the sum of squared residuals per point, from (P, K, 4) and (P, E)."""
+        return 0.5 * (np.einsum("pkr,pkr->p", linear, linear) + np.einsum("pe,pe->p", epipolar, epipolar))
