@@ -46,7 +46,10 @@ class CalibrationResult:
 
 def correspondences(rig: StereoRig, sensor: FeatureSensor, noise_model: NoiseModel, joint_positions, rng):
     """Measured centroids of every dot in camera 1 and camera 2 at each pose, each ``(N, 2)`` (px)."""
-    measured = np.array([sensor.measure(q, rng) + noise_model.sample(rng, rig.n_features) for q in joint_positions])
+    joint_positions = np.asarray(joint_positions, dtype=float).reshape(-1, 3)
+    measured = sensor.measure_many(joint_positions, rng) + noise_model.sample(
+        rng, (len(joint_positions), rig.n_features)
+    )
     per_camera = measured.reshape(len(joint_positions), N_CAMERAS, rig.n_points, 2)
     return per_camera[:, 0].reshape(-1, 2), per_camera[:, 1].reshape(-1, 2)
 

@@ -10,14 +10,18 @@ its detection error but not the added noise of :mod:`vs_gym.noise`. Two modes:
   OpenCV and the dots detected and their centroids measured, so the detection error is the
   real one of a blob detector, perspective bias included.
 
-Every sensor draws the same amount of randomness at every call whatever the pose, so that two
-controllers run on the same seed see the same noise (common random numbers).
+Randomness is drawn ahead and apart from the poses: :meth:`FeatureSensor.draw` returns the
+random numbers of ``n`` measurements (the same amount whatever the poses will be), and
+:meth:`FeatureSensor.measure_drawn` turns poses and those numbers into features. So two
+controllers run on the same seed see the same noise at every step (common random numbers),
+and an environment can draw an episode's noise in one call at reset.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from vs_gym.noise import check_non_negative
 from vs_gym.rig import StereoRig
 
 #: The valid values of ``feature_mode``.
@@ -25,16 +29,45 @@ FEATURE_MODES = ("projected", "rendered")
 
 
 class FeatureSensor:
-    """Interface of a feature sensor."""
+    """Interface of a feature sensor.
+
+    A subclass implements :meth:`draw` and :meth:`measure_drawn`; :meth:`measure` and
+    :meth:`measure_many` follow from them.
+    """
 
     #: The rig the sensor observes.
     rig: StereoRig
-    #: Nominal standard deviation of the detection error (px).
+    #: Standard deviation of the detection error per coordinate (px): nominal or measured.
     detection_std: float
+    #: How many measurements' randomness a caller should draw at once at most (memory bound).
+    chunk_size: int = 1024
+    #: True when :meth:`draw` returns additive pixel errors of shape (n, m), so that
+    #: ``measure_drawn(q, e) == rig.features_many(q) + e`` (a caller may then add them itself).
+    additive: bool = False
+
+    def draw(self, rng: np.random.Generator, n_measurements: int) -> np.ndarray:
+        """The random numbers of ``n_measurements`` measurements (first axis: measurement)."""
+        raise NotImplementedError
+
+    def measure_drawn(self, joint_positions, draws: np.ndarray) -> np.ndarray:
+        """Measured features at each row of ``joint_positions`` (K, 3), given ``draws[:K]``; shape (K, m) (px)."""
+        raise NotImplementedError
 
     def measure(self, q, rng: np.random.Generator) -> np.ndarray:
         """Measured features at joint positions ``q`` ``(mm, deg, deg)``, shape ``(m,)`` (px)."""
-        raise NotImplementedError
+        return self.measure_drawn(np.asarray(q, dtype=float).reshape(1, 3), self.draw(rng, 1))[0]
+
+    def measure_many(self, joint_positions, rng: np.random.Generator) -> np.ndarray:
+        """Measured features at each row of ``joint_positions`` (K, 3), shape ``(K, m)`` (px).
+
+        Draws the randomness in chunks of at most :attr:`chunk_size` measurements.
+        """
+        joint_positions = np.asarray(joint_positions, dtype=float).reshape(-1, 3)
+        chunks = []
+        for start in range(0, len(joint_positions), self.chunk_size):
+            poses = joint_positions[start : start + self.chunk_size]
+            chunks.append(self.measure_drawn(poses, self.draw(rng, len(poses))))
+        return np.vstack(chunks) if chunks else np.zeros((0, self.rig.n_features))
 
 
 class ProjectedSensor(FeatureSensor):
@@ -48,15 +81,22 @@ class ProjectedSensor(FeatureSensor):
         Standard deviation of the detection error (px), at least 0. Default 0.1.
     """
 
-    def __init__(self, rig: StereoRig, detection_std: float = 0.1):
-        if not np.isfinite(detection_std) or detection_std < 0:
-            raise ValueError(f"detection_std must be a finite number >= 0 (px), got {detection_std!r}")
-        self.rig = rig
-        self.detection_std = float(detection_std)
+    chunk_size = 4096
+    additive = True
 
-    def measure(self, q, rng):
-        """Projected centres at ``q`` plus ``N(0, detection_std^2)`` per coordinate (px)."""
-        return self.rig.features(q) + self.detection_std * rng.standard_normal(self.rig.n_features)
+    def __init__(self, rig: StereoRig, detection_std: float = 0.1):
+        self.rig = rig
+        self.detection_std = check_non_negative("detection_std", detection_std)
+
+    def draw(self, rng, n_measurements):
+        """``N(0, detection_std^2)`` pixel errors, shape ``(n_measurements, m)`` (px)."""
+        # Drawn even when detection_std is 0, so every configuration consumes the same stream.
+        return self.detection_std * rng.standard_normal((n_measurements, self.rig.n_features))
+
+    def measure_drawn(self, joint_positions, draws):
+        """Projected centres at each pose plus the drawn detection errors (px)."""
+        joint_positions = np.asarray(joint_positions, dtype=float).reshape(-1, 3)
+        return self.rig.features_many(joint_positions) + draws[: len(joint_positions)]
 
 
 def make_sensor(feature_mode: str, rig: StereoRig, **kwargs) -> FeatureSensor:

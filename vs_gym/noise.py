@@ -14,11 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def _check_non_negative(name: str, value: float) -> float:
-    value = float(value)
+def check_non_negative(name: str, value, unit: str = "px") -> float:
+    """``value`` as a float; ValueError naming ``name`` unless it is a finite real number >= 0."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a finite number >= 0 ({unit}), got {value!r}")
     if not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a finite number >= 0 (px), got {value!r}")
-    return value
+        raise ValueError(f"{name} must be a finite number >= 0 ({unit}), got {value!r}")
+    return float(value)
 
 
 class NoiseModel:
@@ -45,13 +47,15 @@ class GaussianNoise(NoiseModel):
     std: float = 0.5
 
     def __post_init__(self):
-        _check_non_negative("noise_std", self.std)
+        check_non_negative("noise_std", self.std)
 
     def sample(self, rng, shape):
-        """Draw ``N(0, std^2)`` noise of the given shape (px)."""
-        if self.std == 0:
-            return np.zeros(shape)
-        return rng.normal(0.0, self.std, size=shape)
+        """Draw ``N(0, std^2)`` noise of the given shape (px).
+
+        The standard normals are drawn even when ``std`` is 0, so that a run with and a run
+        without noise on the same seed consume the random stream alike.
+        """
+        return self.std * rng.standard_normal(size=shape)
 
 
 @dataclass(frozen=True)
@@ -77,8 +81,8 @@ class ContaminatedGaussianNoise(NoiseModel):
     outlier_std: float = 5.0
 
     def __post_init__(self):
-        _check_non_negative("inlier_std", self.inlier_std)
-        _check_non_negative("outlier_std", self.outlier_std)
+        check_non_negative("inlier_std", self.inlier_std)
+        check_non_negative("outlier_std", self.outlier_std)
         if not 0.0 <= self.outlier_probability <= 1.0:
             raise ValueError(f"outlier_probability must be in [0, 1], got {self.outlier_probability!r}")
 
@@ -103,4 +107,4 @@ def make_noise_model(noise_std: float = 0.0, noise_model: NoiseModel | None = No
         if not isinstance(noise_model, NoiseModel):
             raise ValueError(f"noise_model must be a vs_gym.noise.NoiseModel, got {type(noise_model).__name__}")
         return noise_model
-    return GaussianNoise(_check_non_negative("noise_std", noise_std))
+    return GaussianNoise(check_non_negative("noise_std", noise_std))

@@ -63,7 +63,11 @@ class StereoRig:
         projections = np.vstack([camera.projection_matrix for camera in self.cameras])
         self._projection_rotation = projections[:, :3]
         self._projection_offset = projections[:, 3:4]
-        self._homogeneous_basis = self._build_homogeneous_basis(projections)
+        # Stored transposed and contiguous: a product with a transposed view can fall off
+        # OpenBLAS's fast path (milliseconds instead of microseconds on a busy machine).
+        self._homogeneous_basis_t = np.ascontiguousarray(
+            self.homogeneous_basis(self.target.local_points()[:, :2], projections).T
+        )
         n = self.target.n_points
         sizes = [(camera.width, camera.height) for camera in self.cameras]
         #: Bounds of every feature coordinate: the images' extents (px).
@@ -71,6 +75,12 @@ class StereoRig:
         self.image_upper = np.array([[[w - 1.0, h - 1.0]] * n for (w, h) in sizes]).ravel()
         self._feature_lower = self.image_lower + self.image_margin
         self._feature_upper = self.image_upper - self.image_margin
+        self._feature_centre = 0.5 * (self._feature_lower + self._feature_upper)
+        self._feature_half_width = 0.5 * (self._feature_upper - self._feature_lower)
+        self._shared_bounds = None
+        if len(set(sizes)) == 1:
+            lower, upper = self._feature_lower.tolist(), self._feature_upper.tolist()
+            self._shared_bounds = (lower[0], upper[0], lower[1], upper[1])
 
     @property
     def n_points(self) -> int:
@@ -87,32 +97,49 @@ class StereoRig:
         """The true fundamental matrix, ``[x2; 1]^T F [x1; 1] = 0`` (ground truth, for tests)."""
         return fundamental_matrix(*self.cameras)
 
-    def _build_homogeneous_basis(self, projections: np.ndarray) -> np.ndarray:
-        """Matrix ``G`` with ``G @ z(q)`` = every dot's homogeneous pixel, numerators then depths.
+    def homogeneous_basis(self, plate_points, projections: np.ndarray | None = None) -> np.ndarray:
+        """Matrix ``G`` with ``G @ z(q)`` = the homogeneous pixels of plate points, numerators then depths.
 
-        A dot at ``(x, y)`` on the plate is at ``X = (cr x - sr y + q0, ct (sr x + cr y) - st L,
+        A point at ``(x, y)`` on the plate is at ``X = (cr x - sr y + q0, ct (sr x + cr y) - st L,
         st (sr x + cr y) + ct L)`` (c/s: cosine/sine of tilt t and roll r, L the arm), which is
-        linear in ``z = (cr, sr, q0, ct sr, ct cr, st, st sr, st cr, ct, 1)``. So its homogeneous
-        projection ``P [X; 1]`` is ``G z`` for a constant ``G``, and a simulation step costs one
-        small matrix-vector product instead of a chain of rotations and projections.
+        linear in ``z = (cr, sr, q0, ct sr, ct cr, st, st sr, st cr, ct, 1)`` (:meth:`joint_terms`).
+        So its homogeneous projection ``P [X; 1]`` is ``G z`` for a constant ``G``, and a
+        simulation step costs one small matrix-vector product instead of a chain of rotations
+        and projections.
+
+        Parameters
+        ----------
+        plate_points : array_like, shape (N, 2)
+            Points in the plate frame (mm).
+        projections : ndarray, shape (6, 4), optional
+            Both cameras' projection matrices stacked (default: the rig's).
+
+        Returns
+        -------
+        ndarray, shape (2 * 2 * N * 2, 10)
+            The first ``4 N`` rows give the pixel numerators in the feature layout (camera 1
+            then camera 2, (u, v) per point), the last ``4 N`` the matching depths.
         """
-        x, y = self.target.local_points()[:, 0], self.target.local_points()[:, 1]
+        if projections is None:
+            projections = np.vstack([camera.projection_matrix for camera in self.cameras])
+        plate_points = np.asarray(plate_points, dtype=float).reshape(-1, 2)
+        x, y = plate_points[:, 0], plate_points[:, 1]
         arm = self.stage.arm_length
         rows_numerator, rows_depth = [], []
         for camera in range(N_CAMERAS):
             rows = projections[3 * camera : 3 * camera + 3]
-            for dot in range(self.target.n_points):
+            for point in range(len(plate_points)):
                 coefficients = [
                     np.array(
                         [
-                            r[0] * x[dot],
-                            -r[0] * y[dot],
+                            r[0] * x[point],
+                            -r[0] * y[point],
                             r[0],
-                            r[1] * x[dot],
-                            r[1] * y[dot],
+                            r[1] * x[point],
+                            r[1] * y[point],
                             -r[1] * arm,
-                            r[2] * x[dot],
-                            r[2] * y[dot],
+                            r[2] * x[point],
+                            r[2] * y[point],
                             r[2] * arm,
                             r[3],
                         ]
@@ -122,6 +149,17 @@ class StereoRig:
                 rows_numerator += coefficients[:2]
                 rows_depth += [coefficients[2]] * 2
         return np.vstack(rows_numerator + rows_depth)
+
+    @staticmethod
+    def joint_terms(joint_positions) -> np.ndarray:
+        """The terms ``z(q)`` of :meth:`homogeneous_basis` for each row of ``joint_positions``, shape (K, 10)."""
+        q = np.asarray(joint_positions, dtype=float).reshape(-1, 3)
+        tilt, roll = q[:, 1] * DEG, q[:, 2] * DEG
+        ct, st, cr, sr = np.cos(tilt), np.sin(tilt), np.cos(roll), np.sin(roll)
+        terms = np.empty((len(q), 10))
+        terms[:, 0], terms[:, 1], terms[:, 2], terms[:, 3], terms[:, 4] = cr, sr, q[:, 0], ct * sr, ct * cr
+        terms[:, 5], terms[:, 6], terms[:, 7], terms[:, 8], terms[:, 9] = st, st * sr, st * cr, ct, 1.0
+        return terms
 
     def features(self, q) -> np.ndarray:
         """Noise-free projections of the dot centres at joint positions ``q``.
@@ -136,13 +174,22 @@ class StereoRig:
         ndarray, shape (m,)
             Pixel coordinates in the project's feature layout (px).
         """
-        tilt, roll = float(q[1]) * DEG, float(q[2]) * DEG
+        return self.features_at(float(q[0]), float(q[1]), float(q[2]))
+
+    def features_at(self, carriage: float, tilt: float, roll: float) -> np.ndarray:
+        """:meth:`features` for joint positions given as three floats (mm, deg, deg); the fast path of a step."""
+        tilt, roll = tilt * DEG, roll * DEG
         ct, st, cr, sr = math.cos(tilt), math.sin(tilt), math.cos(roll), math.sin(roll)
-        homogeneous = self._homogeneous_basis @ np.array(
-            [cr, sr, float(q[0]), ct * sr, ct * cr, st, st * sr, st * cr, ct, 1.0]
-        )
+        terms = np.array([cr, sr, carriage, ct * sr, ct * cr, st, st * sr, st * cr, ct, 1.0])
+        homogeneous = terms.dot(self._homogeneous_basis_t)
         m = self.n_features
         return homogeneous[:m] / homogeneous[m:]
+
+    def features_many(self, joint_positions) -> np.ndarray:
+        """Noise-free features at every row of ``joint_positions`` (K, 3), shape ``(K, m)`` (px)."""
+        homogeneous = self.joint_terms(joint_positions) @ self._homogeneous_basis_t
+        m = self.n_features
+        return homogeneous[:, :m] / homogeneous[:, m:]
 
     def dot_pixels(self, q) -> np.ndarray:
         """Noise-free dot centres per camera, shape ``(2, n_points, 2)`` (px)."""
@@ -173,7 +220,17 @@ class StereoRig:
 
     def features_visible(self, features) -> bool:
         """Whether every dot of a feature vector lies inside both images (by ``image_margin``)."""
-        return bool(np.all(features >= self._feature_lower) and np.all(features <= self._feature_upper))
+        if self._shared_bounds is not None:
+            # Both images the same size: four min/max over plain floats, the cheapest test.
+            u_low, u_high, v_low, v_high = self._shared_bounds
+            values = features.tolist()
+            u, v = values[0::2], values[1::2]
+            return min(u) >= u_low and max(u) <= u_high and min(v) >= v_low and max(v) <= v_high
+        return bool(np.maximum.reduce(np.abs(features - self._feature_centre) - self._feature_half_width) <= 0.0)
+
+    def features_visible_many(self, features) -> np.ndarray:
+        """:meth:`features_visible` for each row of ``features`` (K, m), shape (K,) bool."""
+        return np.all(np.abs(np.asarray(features) - self._feature_centre) <= self._feature_half_width, axis=1)
 
     def visible(self, q) -> bool:
         """Whether every dot is inside both images at joint positions ``q``."""

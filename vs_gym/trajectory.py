@@ -15,7 +15,8 @@ one after another. The paper gives no formula for the curve. This module reads i
 - every arc is sampled at ``points_per_trajectory`` references ``t = i / P``, ``i = 1..P``; its
   end is the next arc's start, so the path is continuous (its velocity is not, at the links).
 
-An arc whose references would leave the joint ranges or the images is drawn again.
+An arc whose references would leave the joint ranges or the images draws a new bow; a waypoint
+at which a dot is out of an image is drawn again.
 """
 
 from __future__ import annotations
@@ -101,25 +102,38 @@ def link_trajectories(
     stage = rig.stage
     span = stage.upper_array - stage.lower_array
     t = np.arange(1, points_per_trajectory + 1) / points_per_trajectory
-    waypoints = [_visible_waypoint(rig, rng, margin, max_attempts)]
-    bows, references = [], [waypoints[0][None, :]]
-    for _ in range(n_trajectories):
-        end = _visible_waypoint(rig, rng, margin, max_attempts)
-        for attempt in range(max_attempts + 1):
-            arc_bow = rng.uniform(-bow, bow, size=3) * span if attempt < max_attempts else np.zeros(3)
-            arc = quadratic_arc(waypoints[-1], end, arc_bow, t)
-            inside = np.all(arc >= stage.lower_array) and np.all(arc <= stage.upper_array)
-            if inside and all(rig.visible(q) for q in arc):
-                break
-        waypoints.append(end)
-        bows.append(arc_bow)
-        references.append(arc)
-    return LinkedTrajectories(np.array(waypoints), np.array(bows), np.vstack(references), points_per_trajectory)
-
-
-def _visible_waypoint(rig: StereoRig, rng: np.random.Generator, margin: float, max_attempts: int) -> np.ndarray:
+    waypoints = _visible_waypoints(rig, rng, n_trajectories + 1, margin, max_attempts)
+    starts, ends = waypoints[:-1], waypoints[1:]
+    bows = rng.uniform(-bow, bow, size=(n_trajectories, 3)) * span
+    # All arcs are drawn at once; those that leave the ranges or the images draw a new bow, in
+    # rounds, and after max_attempts rounds are taken straight.
+    redraw = np.arange(n_trajectories)
     for _ in range(max_attempts):
-        q = rig.stage.sample_positions(rng, 1, margin)[0]
-        if rig.visible(q):
-            return q
+        arcs = _arcs(starts[redraw], ends[redraw], bows[redraw], t)
+        inside = np.all((arcs >= stage.lower_array) & (arcs <= stage.upper_array), axis=(1, 2))
+        visible = rig.features_visible_many(rig.features_many(arcs.reshape(-1, 3))).reshape(len(redraw), -1).all(axis=1)
+        redraw = redraw[~(inside & visible)]
+        if len(redraw) == 0:
+            break
+        bows[redraw] = rng.uniform(-bow, bow, size=(len(redraw), 3)) * span
+    else:
+        bows[redraw] = 0.0
+    references = _arcs(starts, ends, bows, t).reshape(-1, 3)
+    return LinkedTrajectories(waypoints, bows, np.vstack([waypoints[:1], references]), points_per_trajectory)
+
+
+def _arcs(starts, ends, bows, t) -> np.ndarray:
+    """:func:`quadratic_arc` for several arcs at once, shape ``(n_arcs, len(t), 3)``."""
+    t = t[None, :, None]
+    return (1.0 - t) * starts[:, None, :] + t * ends[:, None, :] + 4.0 * t * (1.0 - t) * bows[:, None, :]
+
+
+def _visible_waypoints(rig: StereoRig, rng: np.random.Generator, n: int, margin: float, max_attempts: int):
+    """``n`` joint positions drawn uniformly inside the ranges (``margin`` from the ends), all dots visible."""
+    waypoints = rig.stage.sample_positions(rng, n, margin)
+    for _ in range(max_attempts):
+        invisible = np.flatnonzero(~rig.features_visible_many(rig.features_many(waypoints)))
+        if len(invisible) == 0:
+            return waypoints
+        waypoints[invisible] = rig.stage.sample_positions(rng, len(invisible), margin)
     raise RuntimeError("could not draw a joint position with every dot visible in both cameras")

@@ -22,7 +22,8 @@ class StereoTrackingEnv(StereoServoEnv):
     joints carries a plate of five black dots, watched by two fixed cameras about 300 mm apart
     and 700 mm away. The dots' centroids must follow references that move every control
     period along linked "twisted quadratic" trajectories in joint space, taught by showing
-    (the desired features were measured with the stage at each reference). The controller
+    (the desired features were measured with the stage at each reference, with the same
+    detection error and noise as the measurements). The controller
     does not know the references' future, nor the cameras, nor the stage's kinematics.
 
     An episode: the stage starts at the first reference; the reference holds there for
@@ -60,8 +61,17 @@ class StereoTrackingEnv(StereoServoEnv):
 
     ## Episode End
 
-    Terminated after the last reference of the last trajectory, or when a dot leaves either
-    image (``info["termination_reason"]`` says so). Never truncated by the environment.
+    Terminated after the last reference of the last trajectory (``episode_length`` steps:
+    ``warmup_steps + n_trajectories * points_per_trajectory``, 1503 by default), or when a dot
+    leaves either image (``info["termination_reason"]`` says so). Never truncated by the
+    environment.
+
+    ## Randomness
+
+    ``reset(seed=...)`` fixes the trajectories, the taught features and every measurement's
+    noise of the episode (drawn at reset, independent of the actions), so two controllers run
+    on the same seed see the same desired features and the same noise realisation at every
+    step (common random numbers).
 
     ## Info
 
@@ -84,7 +94,12 @@ class StereoTrackingEnv(StereoServoEnv):
       taught coordinate; 0.5 in the paper's noisy runs. `noise_model` takes any
       :class:`vs_gym.noise.NoiseModel` instead.
     - `feature_mode` ("projected" or "rendered", default "projected"): see :mod:`vs_gym.imaging`.
-    - `detection_std` (px): detection error of the projected mode (default 0.1).
+    - `detection_std` (px, >= 0): detection error of the projected mode (default 0.1).
+    - `image_noise_std` (grey levels, >= 0): image noise of the rendered mode (default 2); the
+      rendered mode's detection error is measured, not set (about 0.02 px RMS per coordinate
+      with the defaults; ``env.unwrapped.sensor.detection_std``).
+    - `noise_model`, `stage`, `cameras`: replace the defaults of :mod:`vs_gym.noise`,
+      :class:`vs_gym.stage.Stage`, :func:`vs_gym.cameras.default_cameras`.
     - `n_trajectories` (>= 1, default 50), `points_per_trajectory` (>= 2, default 30),
       `warmup_steps` (>= 0, default 3), `bow` (fraction of the joint range, default 0.15).
     - `render_mode` (None or "rgb_array").
@@ -127,6 +142,10 @@ class StereoTrackingEnv(StereoServoEnv):
         positions = self.trajectories.joint_positions
         holds = np.repeat(positions[:1], self.warmup_steps, axis=0)
         return positions[0], np.vstack([holds, positions])
+
+    def _measurements_per_chunk(self) -> int:
+        # The whole episode's noise at reset (the start, then one measurement per step).
+        return self.episode_length + 1
 
     def _step_status(self, feature_error):
         tracking_step = self._step_index - self.warmup_steps
