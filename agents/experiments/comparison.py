@@ -283,6 +283,8 @@ class ResultStore:
     ``runs.jsonl`` is the source of truth: one record per line, flushed and synced as each run
     finishes. A line cut short by a killed process is ignored (that run is redone). Opening the
     store rewrites ``runs.csv`` from the valid records, then rows are appended as runs finish.
+    Records of another configuration (law, feature mode, trajectories) stay in the files but
+    are not used by a comparison that differs from them.
     """
 
     def __init__(self, directory):
@@ -292,6 +294,7 @@ class ResultStore:
         self.jsonl = self.directory / RUNS_JSONL
         self.csv = self.directory / RUNS_CSV
         self.records = self._read()
+        self._keys = {record_key(record) for record in self.records}
         self._rewrite_csv()
 
     def _read(self) -> list[dict]:
@@ -323,15 +326,9 @@ class ResultStore:
 
     def finished(self, task: Task) -> bool:
         """Whether the task's record is here (and its path file, if it keeps one)."""
-        if task.key not in self._keys():
+        if task.key not in self._keys:
             return False
         return not task.keep_path or (self.directory / PATHS_DIR / task.path_file).exists()
-
-    def _keys(self) -> set:
-        if getattr(self, "_key_cache_size", -1) != len(self.records):
-            self._key_cache = {record_key(record) for record in self.records}
-            self._key_cache_size = len(self.records)
-        return self._key_cache
 
     def add(self, task: Task, record: dict, path: dict | None) -> None:
         """Store one finished run: its path file first, then its record (so a record implies its path)."""
@@ -344,6 +341,7 @@ class ResultStore:
         with self.csv.open("a", newline="") as stream:
             csv.DictWriter(stream, fieldnames=CSV_COLUMNS, extrasaction="ignore").writerow(record)
         self.records.append(record)
+        self._keys.add(record_key(record))
 
     def load_path(self, task: Task) -> dict | None:
         """The stored joint-space path of a figure run, or None."""
