@@ -147,11 +147,14 @@ class ServoAgent(Agent):
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """See :meth:`Agent.predict`."""
-        features = np.asarray(observation["features"], dtype=float)
+        # Copies: the agent keeps the previous observation, which a caller may overwrite in place.
+        features = np.array(observation["features"], dtype=float)
+        joints = np.array(observation["joints"], dtype=float)
+        desired = np.array(observation["desired"], dtype=float)
         batched = features.ndim == 2
         if not batched:
-            observation = {key: np.asarray(value, dtype=float)[None] for key, value in observation.items()}
-        n_envs = len(observation["features"])
+            features, joints, desired = features[None], joints[None], desired[None]
+        n_envs = len(features)
         starts = np.zeros(n_envs, bool) if episode_start is None else np.asarray(episode_start, bool).reshape(-1)
         if len(self._controllers) != n_envs:
             self._controllers = [_Controller(copy.deepcopy(self.estimator)) for _ in range(n_envs)]
@@ -159,12 +162,7 @@ class ServoAgent(Agent):
         for index in range(n_envs):
             if starts[index]:
                 self._controllers[index] = _Controller(copy.deepcopy(self.estimator))
-            actions[index] = self._act(
-                self._controllers[index],
-                np.asarray(observation["joints"][index], float),
-                np.asarray(observation["features"][index], float),
-                np.asarray(observation["desired"][index], float),
-            )
+            actions[index] = self._act(self._controllers[index], joints[index], features[index], desired[index])
         return (actions if batched else actions[0]), state
 
     def _act(self, controller: _Controller, joints, features, desired) -> np.ndarray:
