@@ -132,7 +132,8 @@ class RenderedSensor(FeatureSensor):
         outline = centres[:, None, :] + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)[None]
         # Dot centres (the windows' predicted positions) then outline points, in one basis.
         self._basis_t = np.ascontiguousarray(rig.homogeneous_basis(np.vstack([centres, outline.reshape(-1, 2)])).T)
-        self._pixel_index = np.arange(self.tile_size, dtype=np.float64)
+        rows, columns = np.indices((self.tile_size, self.tile_size), dtype=np.float64)
+        self._moment_weights = np.column_stack([np.ones(self.tile_size**2), columns.ravel(), rows.ravel()])
         self._dilation_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * DILATION_PX + 1, 2 * DILATION_PX + 1))
         image_sizes = np.array([[camera.width, camera.height] for camera in rig.cameras], dtype=float)
         self._image_size = np.repeat(image_sizes, rig.n_points, axis=0)  # (n_tiles, 2), camera-major
@@ -203,30 +204,33 @@ class RenderedSensor(FeatureSensor):
         canvas = np.full((n_windows * tile, tile), self.background_level, dtype=np.uint8)
         for polygon in vertices:
             cv2.fillConvexPoly(canvas, polygon, self.dot_level, cv2.LINE_AA, self.shift_bits)
-        # Noise, then the frame grabber's 8-bit digitisation.
-        image = canvas + draws[:n_poses].reshape(n_windows * tile, tile)
-        np.clip(np.rint(image, out=image), 0.0, 255.0, out=image)
+        # Noise, then the frame grabber's 8-bit digitisation (rounding, saturating) in one pass.
+        image = cv2.add(canvas, draws[:n_poses].reshape(n_windows * tile, tile), dtype=cv2.CV_8U)
         exists = self._pixels_in_image(origins)
-        binary = (image < self.threshold).astype(np.uint8)
+        binary = cv2.threshold(image, self.threshold, 1, cv2.THRESH_BINARY_INV)[1]
         if exists is not None:
             binary &= exists
         n_labels, labels = cv2.connectedComponents(binary, connectivity=8)
-        chosen = self._match(labels, n_labels, predicted - canvas_origins)
-        lookup = np.zeros(n_labels, dtype=np.uint8)
-        lookup[chosen[chosen > 0]] = 1
-        blob_mask = cv2.dilate(lookup[labels], self._dilation_kernel)
+        chosen = self._match(labels, predicted - canvas_origins)
+        if n_labels - 1 == n_windows and np.array_equal(chosen, np.arange(1, n_labels)):
+            # One blob per window, each the window's dot (labels run in raster order): the usual case.
+            blob = binary
+        else:
+            lookup = np.zeros(n_labels, dtype=np.uint8)
+            lookup[chosen[chosen > 0]] = 1
+            blob = lookup[labels]
+        blob_mask = cv2.dilate(blob, self._dilation_kernel)
         if exists is not None:
             blob_mask &= exists
-        # Intensity-weighted moments m00, m10, m01 of each window (what cv2.moments computes,
-        # for all windows at once).
-        darkness = ((self.background_level - image) * blob_mask).reshape(n_windows, tile, tile)
-        mass = darkness.sum(axis=(1, 2), dtype=np.float64)
-        first_u = darkness.sum(axis=1, dtype=np.float64) @ self._pixel_index
-        first_v = darkness.sum(axis=2, dtype=np.float64) @ self._pixel_index
+        # Intensity-weighted moments m00, m10, m01 of each window (what cv2.moments computes),
+        # all windows in one product; signed darkness, so the noise of the rim averages out.
+        darkness = np.float64(self.background_level) - image
+        darkness *= blob_mask
+        moments = darkness.reshape(n_windows, tile * tile) @ self._moment_weights
+        mass = moments[:, 0]
         found = (chosen > 0) & (mass > 0)
         measured = predicted.copy()
-        measured[found, 0] = origins[found, 0] + first_u[found] / mass[found]
-        measured[found, 1] = origins[found, 1] + first_v[found] / mass[found]
+        measured[found] = origins[found] + moments[found, 1:] / mass[found, None]
         return measured.reshape(n_poses, self.rig.n_features)
 
     def _project(self, joint_positions) -> tuple[np.ndarray, np.ndarray]:
@@ -251,15 +255,16 @@ class RenderedSensor(FeatureSensor):
         row_ok = (origins[:, None, 1] + offsets >= 0) & (origins[:, None, 1] + offsets <= size[:, None, 1] - 1)
         return (row_ok[:, :, None] & column_ok[:, None, :]).astype(np.uint8).reshape(-1, tile)
 
-    def _match(self, labels: np.ndarray, n_labels: int, predicted_in_canvas: np.ndarray) -> np.ndarray:
+    def _match(self, labels: np.ndarray, predicted_in_canvas: np.ndarray) -> np.ndarray:
         """The blob label of each window (0: none): the blob nearest to the predicted dot centre.
 
         Usually the blob covers the predicted centre's pixel, which settles it at once; the
         other windows compare the centroids of their blobs of at least ``MIN_BLOB_AREA_PX``.
         """
         tile = self.tile_size
-        pixel = np.clip(np.floor(predicted_in_canvas + 0.5).astype(int), 0, [tile - 1, labels.shape[0] - 1])
-        chosen = labels[pixel[:, 1], pixel[:, 0]].astype(np.int64)
+        # Each window is placed so that the predicted centre falls in its middle pixel.
+        middle = tile // 2
+        chosen = labels[middle::tile, middle].astype(np.int64)
         for window in np.flatnonzero(chosen == 0):
             window_labels = labels[window * tile : (window + 1) * tile]
             blob_labels, areas = np.unique(window_labels[window_labels > 0], return_counts=True)

@@ -1,0 +1,60 @@
+"""The paper's indices on a tiny log whose values are computed by hand."""
+
+import numpy as np
+import pytest
+
+from vs_gym.metrics import EpisodeLog, EpisodeRecorder, index_0, index_1, index_2, summarize
+
+
+def tiny_log(n_trajectories=1):
+    # Two tracking steps, two dots, two cameras: m = 8, features (u, v) per dot, camera 1 then 2.
+    features = np.array([np.zeros(8), np.ones(8)])
+    desired = np.array([[3.0, 4.0, 0.0, 0.0, 0.0, 0.0, 6.0, 8.0], [1.0, 1.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0]])
+    joints = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    desired_joints = np.array([[1.0, 2.0, 2.0], [1.0, 1.0, 1.0]])
+    moves = np.array([[3.0, 4.0, 0.0], [0.0, 0.0, 12.0]])
+    return EpisodeLog(features, desired, joints, desired_joints, moves, n_trajectories=n_trajectories)
+
+
+def test_indices_of_the_hand_computed_example():
+    log = tiny_log()
+    # Dot errors: step 1: 5, 0, 0, 10; step 2: 1, 0, 0, 0 -> sum 16 over 2 dots x 2 cameras x 1 trajectory.
+    assert index_0(log) == pytest.approx(16.0 / 4.0)
+    # Moves of length 5 and 12 -> 17 / 1000 / 1 trajectory.
+    assert index_1(log) == pytest.approx(0.017)
+    # Joint errors of length 3 and 0 over 2 reference points.
+    assert index_2(log) == pytest.approx(1.5)
+
+
+def test_indices_divide_by_the_number_of_trajectories():
+    log = tiny_log(n_trajectories=2)
+    assert index_0(log) == pytest.approx(2.0)
+    assert index_1(log) == pytest.approx(0.0085)
+    assert index_2(log) == pytest.approx(1.5)  # per reference point, not per trajectory
+
+
+def test_summary_statistics_of_the_hand_computed_example():
+    summary = summarize(tiny_log())
+    assert summary["rms_feature_error_px"] == pytest.approx(np.sqrt((25 + 100 + 1) / 8))
+    assert summary["max_feature_error_px"] == pytest.approx(10.0)
+    assert summary["rms_joint_error_mm"] == pytest.approx(np.sqrt(1 / 2))
+    assert summary["rms_joint_error_tilt_deg"] == pytest.approx(np.sqrt(4 / 2))
+    assert summary["tracking_steps"] == 2
+
+
+def test_recorder_keeps_only_tracking_steps():
+    log = tiny_log()
+    recorder = EpisodeRecorder(n_trajectories=1)
+    recorder.record({"features": np.full(8, 9.0), "desired": np.zeros(8), "joints": np.zeros(3)}, {"phase": "warmup"})
+    for t in range(2):
+        observation = {"features": log.features[t], "desired": log.desired[t], "joints": log.joints[t]}
+        recorder.record(
+            observation, {"phase": "tracking", "desired_joints": log.desired_joints[t], "move": log.moves[t]}
+        )
+    recorded = recorder.log()
+    assert index_0(recorded) == pytest.approx(4.0) and index_2(recorded) == pytest.approx(1.5)
+
+
+def test_recorder_without_tracking_steps_raises():
+    with pytest.raises(ValueError, match="tracking"):
+        EpisodeRecorder(n_trajectories=1).log()

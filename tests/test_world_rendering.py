@@ -1,0 +1,57 @@
+"""rgb_array frames: fixed even size, the dots, the references and the path where they belong."""
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.wrappers import RenderCollection
+
+import vs_gym  # noqa: F401
+from vs_gym.rendering import DESIRED_COLOUR, LABEL_HEIGHT, PATH_COLOUR, draw_stereo_views, frame_shape
+from vs_gym.rig import StereoRig
+
+
+def test_frames_have_a_fixed_even_shape_through_an_episode_and_wrappers():
+    env = RenderCollection(gym.make("vs_gym/StereoTracking-v0", render_mode="rgb_array", n_trajectories=1))
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(env.action_space.sample())
+    frames = env.render()
+    assert len(frames) == 6
+    shape = frame_shape(env.unwrapped.rig)
+    assert all(frame.shape == shape and frame.dtype == np.uint8 for frame in frames)
+    assert shape[0] % 2 == 0 and shape[1] % 2 == 0  # what video encoders need
+    assert env.metadata["render_fps"] > 0
+    assert not np.array_equal(frames[0], frames[-1])
+
+
+def test_render_without_render_mode_returns_none():
+    env = gym.make("vs_gym/StereoPositioning-v0")
+    env.reset(seed=0)
+    assert env.render() is None
+
+
+def test_dots_rings_and_path_are_drawn_where_they_belong():
+    rig = StereoRig()
+    features = rig.features([0.0, 0.0, 0.0])
+    desired = features + np.tile([40.0, 0.0], 2 * rig.n_points)  # 40 px right of every dot
+    path = [features + np.tile([-8.0 * k, 30.0], 2 * rig.n_points) for k in range(10)]
+    frame = draw_stereo_views(rig, features, desired, path).astype(int)
+    view_width = frame.shape[1] // 2 - 4
+    for camera in range(2):
+        left = camera * (view_width + 8)
+        dots = features.reshape(2, -1, 2)[camera] * 0.5
+        for u, v in dots:
+            assert frame[LABEL_HEIGHT + int(round(v)), left + int(round(u))].max() < 60  # a dark dot
+        for u, v in desired.reshape(2, -1, 2)[camera] * 0.5:
+            ring = frame[
+                LABEL_HEIGHT + int(round(v)) - 8 : LABEL_HEIGHT + int(round(v)) + 9,
+                left + int(round(u)) - 8 : left + int(round(u)) + 9,
+            ]
+            assert np.any(np.all(np.abs(ring - DESIRED_COLOUR) < 60, axis=-1))
+            centre = frame[LABEL_HEIGHT + int(round(v)), left + int(round(u))]
+            assert centre.min() > 200  # a ring, not a disc
+        mean = path[5].reshape(2, -1, 2)[camera].mean(axis=0) * 0.5
+        patch = frame[
+            LABEL_HEIGHT + int(mean[1]) - 2 : LABEL_HEIGHT + int(mean[1]) + 3,
+            left + int(mean[0]) - 2 : left + int(mean[0]) + 3,
+        ]
+        assert np.any(np.all(np.abs(patch - PATH_COLOUR) < 80, axis=-1))
