@@ -362,20 +362,19 @@ def test_positioning_succeeds_and_terminates_with_the_true_jacobian():
     env = make(POSITIONING, tolerance=1.0)
     observation, info = env.reset(seed=5)
     assert info["phase"] == "positioning" and not info["is_success"]
-    for step in range(1, 101):
+    steps, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
         observation, _, terminated, truncated, info = env.step(true_jacobian_action(env, observation))
-        if terminated or truncated:
-            break
-    assert terminated and not truncated and info["is_success"] and step < 100
+        steps += 1
+    assert terminated and not truncated and info["is_success"] and steps < 100
     assert info["feature_error"] < 1.0
 
 
 def test_positioning_is_truncated_at_100_steps():
     env = make(POSITIONING)
     env.reset(seed=6)
-    for step in range(1, 101):
+    steps, terminated, truncated = 0, False, False
+    while not (terminated or truncated):
         _, _, terminated, truncated, info = env.step(np.zeros(3, np.float32))
-        assert not terminated
-        if truncated:
-            break
-    assert truncated and step == 100 and not info["is_success"]
+        steps += 1
+    assert truncated and not terminated and steps == 100 and not info["is_success"]
