@@ -310,6 +310,13 @@ def test_config_validation_names_the_argument():
     assert CompareConfig(agents=["SB3:some/model"]).agents == ("SB3:some/model",)
 
 
+def test_display_names_of_saved_policies():
+    assert report.display_name("SB3:runs/sac_30min/model.zip") == "SB3:sac_30min"
+    assert report.display_name("SB3:runs/ppo_fast.zip") == "SB3:ppo_fast"
+    assert report.display_name("SB3:runs/td3_run/") == "SB3:td3_run"
+    assert report.display_name("FUNDMAT") == "FUNDMAT"
+
+
 def test_progress_bar_draws_on_a_terminal_only():
     stream = io.StringIO()
     ProgressBar(4, stream=stream).update("x")

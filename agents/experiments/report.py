@@ -117,11 +117,20 @@ def format_cell(cell: CellStats | None) -> str:
 
 
 def display_name(agent: str) -> str:
-    """Short name of an agent for tables: the file stem of an ``SB3:PATH`` entry."""
-    if agent.startswith("SB3:"):
-        stem = agent[4:].replace("\\", "/").rstrip("/").rsplit("/", 1)[-1]
-        return "SB3:" + (stem[:-4] if stem.endswith(".zip") else stem)
-    return agent
+    """Short name of an agent for tables: for ``SB3:PATH``, the run's name.
+
+    That is the file stem of ``PATH``, or its directory's name when the file is the generic
+    ``model.zip`` that ``vs-gym train`` writes (``SB3:runs/sac_30min/model.zip`` -> ``SB3:sac_30min``).
+    """
+    if not agent.startswith("SB3:"):
+        return agent
+    parts = [part for part in agent[4:].replace("\\", "/").split("/") if part]
+    if not parts:
+        return agent
+    stem = parts[-1][:-4] if parts[-1].endswith(".zip") else parts[-1]
+    if stem == "model" and len(parts) > 1:
+        stem = parts[-2]
+    return "SB3:" + stem
 
 
 def column_title(points: int, noise: float) -> str:
