@@ -141,7 +141,8 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     runs = f"{len(records)} runs"
     if args.out:
         summary = json.loads((Path(args.out) / "comparison.json").read_text())
-        runs += f" ({summary['timing']['runs_computed']} computed now, the others resumed from --out)"
+        computed = summary["timing"]["runs_computed"]
+        runs += f" ({computed} computed now, {len(records) - computed} resumed from --out)"
     print(
         f"\n{runs} in {elapsed:.1f} s wall time "
         f"(in the runs: {predict:.1f} s agents, {env:.1f} s environment; summed over processes)",
