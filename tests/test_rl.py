@@ -201,3 +201,20 @@ def test_train_save_reload_gives_the_same_actions(algo, tmp_path):
     result = harness.run_episode(env, harness.make_agent(f"SB3:{path / 'model.zip'}", env), seed=21)
     assert result["index_0"] == pytest.approx(scores["index_0"])
     assert result["tracking_steps"] == scores["tracking_steps"]
+
+
+def test_vs_gym_train_command_saves_its_configuration(tmp_path, capsys):
+    cli = pytest.importorskip("agents.experiments.cli")
+    out = tmp_path / "ppo"
+    command = ["train", "--algo", "ppo", "--timesteps", "64", "--points", "2", "--noise", "0.25", "--trajectories", "1"]
+    command += ["--points-per-trajectory", "4", "--eval-freq", "0", "--seed", "3", "--out", str(out)]
+    command += ["--hyperparams", "n_steps=32", "batch_size=32", "n_envs=1", "policy_kwargs={net_arch: [8]}"]
+    assert cli.main(command) == 0
+    assert capsys.readouterr().out.strip() == str(out)
+    agent = SB3Agent.load(out)
+    assert (agent.config["n_points"], agent.config["noise"], agent.config["seed"]) == (2, [0.25], 3)
+    assert agent.config["hyperparams"]["policy_kwargs"] == {"net_arch": [8]}
+    assert agent.config["training"]["trained_timesteps"] >= 64
+    env = gym.make("vs_gym/StereoTracking-v0", n_points=2, n_trajectories=1, points_per_trajectory=4)
+    observation, _ = env.reset(seed=0)
+    assert env.action_space.contains(agent.predict(observation)[0])
