@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -63,6 +64,7 @@ def test_wrapper_follows_the_raw_env_and_remembers_the_previous_reference():
         flat, wrapped_reward, wrapped_terminated, wrapped_truncated, _ = wrapped.step(action)
         np.testing.assert_allclose(flat[m : 2 * m], (observation["desired"] - previous_desired) / 5.0, rtol=1e-6)
         np.testing.assert_allclose(flat[2 * m :], observation["joints"] / np.array([60.0, 20.0, 30.0]), rtol=1e-6)
+        assert wrapped.observation_space.contains(flat)
         assert wrapped_reward == reward
         if terminated:
             break
@@ -91,6 +93,17 @@ def test_losing_a_dot_costs_the_exit_penalty():
     assert "termination_reason" in info
     assert wrapped_terminated and not wrapped_truncated
     assert wrapped_reward == pytest.approx(8.0 * reward) and reward < 0
+
+
+def test_wrapper_passes_the_env_checkers():
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = ServoingObservation(tiny_env(), feature_scale=8.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sb3_check_env(env)
+    # The wrapper is recorded in the spec, so gym.make can rebuild the wrapped env.
+    assert env.spec.additional_wrappers[-1].kwargs == {"feature_scale": 8.0, "exit_penalty_steps": 100.0}
 
 
 @pytest.mark.parametrize(("option", "value"), [("feature_scale", 0.0), ("exit_penalty_steps", -1.0)])

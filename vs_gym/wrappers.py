@@ -68,12 +68,13 @@ def servoing_observation(
     ).astype(np.float32)
 
 
-class ServoingObservation(gym.Wrapper):
+class ServoingObservation(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Flat, scaled observations and an RL-ready episode end for the servoing environments.
 
     Observation: :func:`servoing_observation` of the raw dict, a float32 ``Box`` of shape
-    ``(2 m + 3,)``; the previous reference is the current one at reset (no change yet), as
-    the classical agents assume.
+    ``(2 m + 3,)`` (bounds: the image extents over ``feature_scale``, and [-1, 1]); the
+    previous reference is the current one at reset (no change yet), as the classical agents
+    assume.
 
     Reward: the environment's (minus the mean centroid error, px), except when a dot leaves an
     image: then the error of that step counts ``1 + exit_penalty_steps`` times. Without that
@@ -106,7 +107,10 @@ class ServoingObservation(gym.Wrapper):
         feature_scale: float = DEFAULT_FEATURE_SCALE,
         exit_penalty_steps: float = DEFAULT_EXIT_PENALTY_STEPS,
     ):
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, feature_scale=feature_scale, exit_penalty_steps=exit_penalty_steps
+        )
+        gym.Wrapper.__init__(self, env)
         if not (isinstance(feature_scale, (int, float)) and math.isfinite(feature_scale) and feature_scale > 0):
             raise ValueError(f"feature_scale must be a finite number > 0 (px), got {feature_scale!r}")
         if not (isinstance(exit_penalty_steps, (int, float)) and math.isfinite(exit_penalty_steps)):
@@ -120,8 +124,10 @@ class ServoingObservation(gym.Wrapper):
             "feature_scale": float(feature_scale),
         }
         self.exit_penalty_steps = float(exit_penalty_steps)
-        size = 2 * env.unwrapped.rig.n_features + stage.n_joints
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
+        rig = env.unwrapped.rig
+        feature_bound = np.tile((rig.image_upper - rig.image_lower) / feature_scale, 2)
+        upper = np.concatenate([feature_bound, np.ones(stage.n_joints)]).astype(np.float32)
+        self.observation_space = spaces.Box(-upper, upper, dtype=np.float32)
         self._previous_desired = None
 
     def reset(self, *, seed=None, options=None):
