@@ -91,6 +91,10 @@ class SB3Agent(Agent):
         ------
         ValueError
             If the directory lacks the model or its configuration.
+
+        Notes
+        -----
+        The model and the statistics are pickled (as SB3 saves them): load only runs you trust.
         """
         import yaml
 

@@ -129,6 +129,11 @@ def test_hyperparameter_files_and_cli_arguments():
         training.config_from_args(parser.parse_args(["--hyperparams", "gamma"]))
     with pytest.raises(ValueError, match="path"):
         SB3Agent.load("/nonexistent/run")
+    for invalid in ({"noise": ()}, {"noise": (-0.5,)}, {"timesteps": 0}):
+        with pytest.raises(ValueError, match=next(iter(invalid))):
+            training.fit(training.TrainConfig(**invalid))
+    with pytest.raises(ValueError, match="n_envs"):
+        training.fit(training.TrainConfig(noise=(0.0, 0.5, 1.0)))  # SAC's file runs 2 envs
 
 
 # --- train, save, reload ---------------------------------------------------------------------

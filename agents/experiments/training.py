@@ -63,6 +63,9 @@ class TrainConfig:
         Trajectories per evaluation episode.
     time_limit_minutes : float or None
         Stop training after this wall-clock time (min), whatever ``timesteps`` says.
+    torch_threads : int
+        Torch CPU threads, set for the whole process (default 1: with these small networks a
+        second thread gains little and takes a core).
     out : str
         Run directory.
     hyperparams : dict
@@ -84,6 +87,7 @@ class TrainConfig:
     eval_episodes: int = 1
     eval_trajectories: int = 10
     time_limit_minutes: float | None = None
+    torch_threads: int = 1
     out: str = "rl_runs/run"
     hyperparams: dict = field(default_factory=dict)
 
@@ -223,8 +227,14 @@ def fit(config: TrainConfig):
     throughput) and, with evaluation, ``evaluations.npz`` and ``best/`` (the best evaluated
     model with the statistics it was evaluated with).
     """
+    import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
 
+    if not config.noise or any(not noise_std >= 0 for noise_std in config.noise):
+        raise ValueError(f"noise must list at least one noise std >= 0 (px), got {config.noise!r}")
+    if config.timesteps is not None and config.timesteps < 1:
+        raise ValueError(f"timesteps must be an integer >= 1 or None, got {config.timesteps!r}")
+    torch.set_num_threads(config.torch_threads)
     hyperparams = load_hyperparams(config.algo, config.env_id, config.hyperparams)
     params = dict(hyperparams)
     timesteps = int(config.timesteps if config.timesteps is not None else params.pop("n_timesteps"))
@@ -302,6 +312,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes, help="per noise level")
     parser.add_argument("--eval-trajectories", type=int, default=defaults.eval_trajectories)
     parser.add_argument("--time-limit", type=float, default=None, metavar="MINUTES", help="stop training after this")
+    parser.add_argument("--torch-threads", type=int, default=defaults.torch_threads)
     parser.add_argument("--out", default=defaults.out, help="run directory")
     parser.add_argument(
         "--hyperparams", nargs="+", default=[], metavar="KEY=VALUE", help="override YAML entries (values in YAML)"
@@ -334,6 +345,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         eval_episodes=args.eval_episodes,
         eval_trajectories=args.eval_trajectories,
         time_limit_minutes=args.time_limit,
+        torch_threads=args.torch_threads,
         out=args.out,
         hyperparams=overrides,
     )
