@@ -74,6 +74,7 @@ class StereoPositioningEnv(StereoServoEnv):
                 return q
         raise RuntimeError("could not draw a joint position with every dot visible in both cameras")
 
-    def _step_status(self, feature_error):
+    def _task_status(self, feature_error, info):
         success = feature_error < self.tolerance
-        return success, {"phase": "positioning", "is_success": success}
+        info["phase"], info["is_success"] = "positioning", success
+        return success

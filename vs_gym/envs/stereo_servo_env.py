@@ -39,7 +39,7 @@ _ACTION_RULE = "a normalised joint step of shape (3,) with finite values, clippe
 class StereoServoEnv(gym.Env):
     """Base class: a 3-DOF stage with a dot plate seen by two fixed cameras.
 
-    Subclasses implement :meth:`_plan_references` and :meth:`_step_status`. See
+    Subclasses implement :meth:`_plan_references` and :meth:`_task_status`. See
     :class:`vs_gym.envs.stereo_tracking.StereoTrackingEnv` for the full description of the
     spaces and the arguments.
     """
@@ -121,8 +121,8 @@ class StereoServoEnv(gym.Env):
         """Return the start pose (3,) and the reference joint positions, one row per reference."""
         raise NotImplementedError
 
-    def _step_status(self, feature_error: float) -> tuple[bool, dict]:
-        """Whether the task ends at the current step, and the task's own info entries."""
+    def _task_status(self, feature_error: float, info: dict) -> bool:
+        """Whether the task ends at the current step; adds the task's own entries to ``info``."""
         raise NotImplementedError
 
     def _measurements_per_chunk(self) -> int:
@@ -179,9 +179,10 @@ class StereoServoEnv(gym.Env):
             self._path.append(self._features)
         desired = self._desired[0]
         feature_error = self._feature_error(desired, self._features)
-        _, task_info = self._step_status(feature_error)
+        info = self._info((0.0, 0.0, 0.0), False, False, feature_error)
+        self._task_status(feature_error, info)
         observation = {"features": self._features.copy(), "joints": np.array(self._q), "desired": desired.copy()}
-        return observation, self._info((0.0, 0.0, 0.0), False, False, feature_error, task_info)
+        return observation, info
 
     def step(self, action):
         """Move the joints by ``action * joint_step_limit`` and measure the features.
@@ -222,14 +223,14 @@ class StereoServoEnv(gym.Env):
         row = step_index if step_index < last_row else last_row
         desired = self._desired[row]
         feature_error = self._feature_error(desired, features)
-        terminated, task_info = self._step_status(feature_error)
+        move = (q0 - p0, q1 - p1, q2 - p2)
+        info = self._info(move, step_clipped, at_joint_limit, feature_error, row)
+        terminated = self._task_status(feature_error, info)
         if not visible:
             terminated = True
-            task_info["termination_reason"] = "a dot left the image of a camera"
+            info["termination_reason"] = "a dot left the image of a camera"
         # Fresh arrays in every observation and info: users keep them.
         observation = {"features": features, "joints": np.array(self._q), "desired": desired.copy()}
-        move = (q0 - p0, q1 - p1, q2 - p2)
-        info = self._info(move, step_clipped, at_joint_limit, feature_error, task_info, row)
         return observation, -feature_error, terminated, False, info
 
     def render(self):
@@ -297,11 +298,11 @@ class StereoServoEnv(gym.Env):
         difference = desired - features
         return float(np.add.reduce(np.hypot(difference[0::2], difference[1::2]))) * self._inverse_dot_count
 
-    def _info(self, move, step_clipped, at_joint_limit, feature_error, task_info, row: int = 0) -> dict:
+    def _info(self, move, step_clipped, at_joint_limit, feature_error, row: int = 0) -> dict:
         desired_joints = self._desired_joints[row]
         d0, d1, d2 = desired_joints.tolist()
         q0, q1, q2 = self._q
-        info = {
+        return {
             "desired_joints": desired_joints.copy(),
             "move": np.array(move),
             "feature_error": feature_error,
@@ -309,5 +310,3 @@ class StereoServoEnv(gym.Env):
             "step_clipped": step_clipped,
             "at_joint_limit": at_joint_limit,
         }
-        info.update(task_info)
-        return info

@@ -147,10 +147,11 @@ class StereoTrackingEnv(StereoServoEnv):
         # The whole episode's noise at reset (the start, then one measurement per step).
         return self.episode_length + 1
 
-    def _step_status(self, feature_error):
+    def _task_status(self, feature_error, info):
         tracking_step = self._step_index - self.warmup_steps
         if tracking_step <= 0:
-            return False, {"phase": "warmup", "trajectory": -1, "reference": -1}
+            info["phase"], info["trajectory"], info["reference"] = "warmup", -1, -1
+            return False
         trajectory, reference = divmod(tracking_step - 1, self.points_per_trajectory)
-        done = self._step_index >= self.episode_length
-        return done, {"phase": "tracking", "trajectory": trajectory, "reference": reference + 1}
+        info["phase"], info["trajectory"], info["reference"] = "tracking", trajectory, reference + 1
+        return self._step_index >= self.episode_length
