@@ -357,6 +357,20 @@ def test_a_dot_leaving_the_image_terminates_the_episode():
     assert terminated and "termination_reason" in info
 
 
+def test_a_gross_measurement_error_out_of_the_image_terminates_the_episode():
+    from vs_gym.noise import ContaminatedGaussianNoise
+
+    noise = ContaminatedGaussianNoise(inlier_std=0.5, outlier_probability=0.05, outlier_std=2000.0)
+    env = make(TRACKING, noise_model=noise, n_trajectories=50)
+    env.reset(seed=0)
+    for _ in range(200):
+        observation, _, terminated, _, info = env.step(np.zeros(3, np.float32))
+        assert env.observation_space.contains(observation)
+        if terminated:
+            break
+    assert terminated and "termination_reason" in info
+
+
 # --- positioning -------------------------------------------------------------------------------
 def test_positioning_succeeds_and_terminates_with_the_true_jacobian():
     env = make(POSITIONING, tolerance=1.0)

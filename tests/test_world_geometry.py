@@ -143,3 +143,18 @@ def test_stage_rejects_bad_ranges_and_steps():
         Stage(max_step=(1, 0, 1))
     with pytest.raises(ValueError, match="arm_length"):
         Stage(arm_length=-1.0)
+
+
+def test_workspace_margin_is_a_lower_bound_of_the_distance_to_the_visibility_bounds():
+    rig = StereoRig()
+    margin = rig.workspace_margin()
+    features = rig.features_many(random_poses(rig, 20000, 12))
+    lower, upper = rig.image_lower + rig.image_margin, rig.image_upper - rig.image_margin
+    distance = np.minimum(features - lower, upper - features).min()
+    assert 0 < margin <= distance
+    assert rig.workspace_margin(samples_per_joint=17) > margin  # a finer grid gives a tighter bound
+
+
+def test_workspace_margin_is_negative_when_the_workspace_leaves_the_images():
+    rig = StereoRig(stage=Stage(lower=(-250.0, -20.0, -30.0), upper=(250.0, 20.0, 30.0)))
+    assert rig.workspace_margin() < 0

@@ -78,6 +78,7 @@ class StereoRig:
         self._feature_centre = 0.5 * (self._feature_lower + self._feature_upper)
         self._feature_half_width = 0.5 * (self._feature_upper - self._feature_lower)
         self._shared_bounds = None
+        self._workspace_margin = None
         if len(set(sizes)) == 1:
             lower, upper = self._feature_lower.tolist(), self._feature_upper.tolist()
             self._shared_bounds = (lower[0], upper[0], lower[1], upper[1])
@@ -235,3 +236,32 @@ class StereoRig:
     def visible(self, q) -> bool:
         """Whether every dot is inside both images at joint positions ``q``."""
         return self.features_visible(self.features(q))
+
+    def workspace_margin(self, samples_per_joint: int = 9) -> float:
+        """How far inside the visibility bounds every noise-free dot stays over the whole joint box (px).
+
+        A lower bound: the smallest distance to the bounds (``image_margin`` inside each image)
+        over a grid of ``samples_per_joint``^3 poses spanning the joint ranges, minus twice the
+        largest change of a feature within a grid cell predicted by the Jacobian at the grid
+        (finite differences). Any measurement whose noise stays below it in every coordinate
+        is visible, which spares a step the visibility test. Zero or negative when part of the
+        workspace is out of view. Computed once per rig.
+        """
+        if self._workspace_margin is not None and self._workspace_margin[0] == samples_per_joint:
+            return self._workspace_margin[1]
+        stage = self.stage
+        axes = [np.linspace(low, high, samples_per_joint) for low, high in zip(stage.lower, stage.upper, strict=True)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        features = self.features_many(grid)
+        inside = np.minimum(features - self._feature_lower, self._feature_upper - features).min()
+        cell = (stage.upper_array - stage.lower_array) / (samples_per_joint - 1)
+        delta = 1e-3
+        change = np.zeros_like(features)
+        for joint in range(3):
+            step = np.zeros(3)
+            step[joint] = delta
+            slope = (self.features_many(grid + step) - self.features_many(grid - step)) / (2 * delta)
+            change += np.abs(slope) * cell[joint] / 2
+        margin = float(inside - 2.0 * change.max())
+        self._workspace_margin = (samples_per_joint, margin)
+        return margin

@@ -98,7 +98,10 @@ class StereoServoEnv(gym.Env):
         self._measurement_rng = np.random.default_rng(0)
         self._pixel_noise = np.zeros((0, m))
         self._sensor_draws = None
+        self._surely_visible: list | None = None
         self._draw_row = 0
+        # Noise below this bound (px) keeps every dot of every pose of the workspace visible.
+        self._visibility_margin = self.rig.workspace_margin()
         self._path: deque = deque(maxlen=RENDER_PATH_LENGTH)
 
     @staticmethod
@@ -173,7 +176,7 @@ class StereoServoEnv(gym.Env):
         self._draw_row = 0
         self._q = tuple(float(value) for value in start)
         self._step_index = 0
-        self._features = self._measure_next()
+        self._features, _ = self._measure_next()
         self._path.clear()
         if self.render_mode is not None:
             self._path.append(self._features)
@@ -211,8 +214,7 @@ class StereoServoEnv(gym.Env):
         at_joint_limit = q0 != t0 or q1 != t1 or q2 != t2
         self._q = (q0, q1, q2)
         self._step_index = step_index = self._step_index + 1
-        features = self._measure_next()
-        visible = self.rig.features_visible(features)
+        features, visible = self._measure_next()
         if not visible:
             # A detector only reports centroids inside the image.
             features = np.clip(features, self.rig.image_lower, self.rig.image_upper)
@@ -275,23 +277,28 @@ class StereoServoEnv(gym.Env):
         draws = self.sensor.draw(self._measurement_rng, n)
         added = self.noise_model.sample(self._measurement_rng, (n, self.rig.n_features))
         if self.sensor.additive:
-            # The sensor's draws are pixel errors too: one sum per step instead of a call.
+            # The sensor's draws are pixel errors too: one sum per step instead of a call. And
+            # where every coordinate's noise is below the workspace's visibility margin, the
+            # measurement is visible whatever the pose: no test needed at that step.
             self._pixel_noise, self._sensor_draws = draws + added, None
+            self._surely_visible = (np.abs(self._pixel_noise).max(axis=1) < self._visibility_margin).tolist()
         else:
-            self._pixel_noise, self._sensor_draws = added, draws
+            self._pixel_noise, self._sensor_draws, self._surely_visible = added, draws, None
         self._draw_row = 0
 
-    def _measure_next(self) -> np.ndarray:
-        """Measured features at the current pose, with the next row of the drawn noise (px)."""
+    def _measure_next(self) -> tuple[np.ndarray, bool]:
+        """Measured features at the current pose, with the next row of the drawn noise (px); all visible?"""
         row = self._draw_row
         if row >= len(self._pixel_noise):
             self._draw_measurement_noise()
             row = 0
         self._draw_row = row + 1
         if self._sensor_draws is None:
-            return self.rig.features_at(*self._q) + self._pixel_noise[row]
-        measured = self.sensor.measure_drawn(np.array([self._q]), self._sensor_draws[row : row + 1])
-        return measured[0] + self._pixel_noise[row]
+            features = self.rig.features_at(*self._q) + self._pixel_noise[row]
+            return features, self._surely_visible[row] or self.rig.features_visible(features)
+        features = self.sensor.measure_drawn(np.array([self._q]), self._sensor_draws[row : row + 1])[0]
+        features += self._pixel_noise[row]
+        return features, self.rig.features_visible(features)
 
     def _feature_error(self, desired: np.ndarray, features: np.ndarray) -> float:
         """Mean distance between desired and measured centroids, over dots and cameras (px)."""
