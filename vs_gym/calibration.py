@@ -96,7 +96,8 @@ def calibrate_fundamental_matrix(
         raise ValueError(f"held_out_fraction must be in (0, 0.9], got {held_out_fraction!r}")
     noise_model = noise_model if noise_model is not None else GaussianNoise(0.0)
     rng = np.random.default_rng(seed)
-    poses = [q for q in rig.stage.sample_positions(rng, 4 * n_poses, margin=0.0) if rig.visible(q)][:n_poses]
+    candidates = rig.stage.sample_positions(rng, 4 * n_poses, margin=0.0)
+    poses = list(candidates[rig.poses_visible(candidates)][:n_poses])
     n_held_out_poses = max(1, int(round(held_out_fraction * len(poses))))
     fit_poses, held_out_poses = poses[n_held_out_poses:], poses[:n_held_out_poses]
     if len(fit_poses) * rig.n_points < 8:

@@ -353,7 +353,7 @@ def measure_detection_error(sensor: RenderedSensor, n_poses: int = 200, seed: in
     rig = sensor.rig
     rng = np.random.default_rng(seed)
     poses = rig.stage.sample_positions(rng, n_poses, margin=0.0)
-    poses = poses[rig.features_visible_many(rig.features_many(poses))]
+    poses = poses[rig.poses_visible(poses)]
     measured = sensor.measure_many(poses, rng)
     exact = np.array([projected_disc_centroids(rig, q) for q in poses])
     error = (measured - exact).reshape(-1, 2)

@@ -237,6 +237,20 @@ class StereoRig:
         """Whether every dot is inside both images at joint positions ``q``."""
         return self.features_visible(self.features(q))
 
+    def poses_visible(self, joint_positions) -> np.ndarray:
+        """:meth:`visible` for each row of ``joint_positions`` (K, 3), shape (K,) bool.
+
+        Poses inside the joint ranges are visible without projecting them when the
+        :meth:`workspace_margin` is positive.
+        """
+        joint_positions = np.asarray(joint_positions, dtype=float).reshape(-1, 3)
+        in_ranges = np.all(
+            (joint_positions >= self.stage.lower_array) & (joint_positions <= self.stage.upper_array), axis=1
+        )
+        if self.workspace_margin() > 0 and in_ranges.all():
+            return in_ranges
+        return self.features_visible_many(self.features_many(joint_positions))
+
     def workspace_margin(self, samples_per_joint: int = 9) -> float:
         """How far inside the visibility bounds every noise-free dot stays over the whole joint box (px).
 

@@ -111,7 +111,7 @@ def link_trajectories(
     for _ in range(max_attempts):
         arcs = _arcs(starts[redraw], ends[redraw], bows[redraw], t)
         inside = np.all((arcs >= stage.lower_array) & (arcs <= stage.upper_array), axis=(1, 2))
-        visible = rig.features_visible_many(rig.features_many(arcs.reshape(-1, 3))).reshape(len(redraw), -1).all(axis=1)
+        visible = rig.poses_visible(arcs.reshape(-1, 3)).reshape(len(redraw), -1).all(axis=1)
         redraw = redraw[~(inside & visible)]
         if len(redraw) == 0:
             break
@@ -132,7 +132,7 @@ def _visible_waypoints(rig: StereoRig, rng: np.random.Generator, n: int, margin:
     """``n`` joint positions drawn uniformly inside the ranges (``margin`` from the ends), all dots visible."""
     waypoints = rig.stage.sample_positions(rng, n, margin)
     for _ in range(max_attempts):
-        invisible = np.flatnonzero(~rig.features_visible_many(rig.features_many(waypoints)))
+        invisible = np.flatnonzero(~rig.poses_visible(waypoints))
         if len(invisible) == 0:
             return waypoints
         waypoints[invisible] = rig.stage.sample_positions(rng, len(invisible), margin)

@@ -70,7 +70,7 @@ class StereoPositioningEnv(StereoServoEnv):
     def _visible_pose(self, rng) -> np.ndarray:
         for _ in range(100):
             q = self.rig.stage.sample_positions(rng, 1)[0]
-            if self.rig.visible(q):
+            if self.rig.poses_visible(q)[0]:
                 return q
         raise RuntimeError("could not draw a joint position with every dot visible in both cameras")
 

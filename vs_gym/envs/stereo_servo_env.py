@@ -24,8 +24,8 @@ import numpy as np
 from gymnasium import spaces
 
 from vs_gym.cameras import default_cameras
-from vs_gym.imaging import FEATURE_MODES, make_sensor
-from vs_gym.noise import NoiseModel, make_noise_model
+from vs_gym.imaging import FEATURE_MODES, ProjectedSensor, make_sensor
+from vs_gym.noise import GaussianNoise, NoiseModel, make_noise_model
 from vs_gym.rig import StereoRig
 from vs_gym.stage import Stage
 from vs_gym.target import DotTarget
@@ -266,24 +266,38 @@ class StereoServoEnv(gym.Env):
         new_pose = np.ones(len(reference_joints), dtype=bool)
         new_pose[1:] = np.any(reference_joints[1:] != reference_joints[:-1], axis=1)
         poses = reference_joints[new_pose]
-        measured = self.sensor.measure_many(poses, rng) + self.noise_model.sample(
-            rng, (len(poses), self.rig.n_features)
-        )
+        if self.sensor.additive:
+            measured = self.rig.features_many(poses) + self._pixel_errors(rng, len(poses))
+        else:
+            added = self.noise_model.sample
+            measured = self.sensor.measure_many(poses, rng) + added(rng, (len(poses), self.rig.n_features))
         return np.clip(measured, self.rig.image_lower, self.rig.image_upper)[np.cumsum(new_pose) - 1]
 
+    def _pixel_errors(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """An additive sensor's detection errors plus the added noise of ``n`` measurements, (n, m) (px).
+
+        When both are Gaussian (the projected sensor and :class:`vs_gym.noise.GaussianNoise`),
+        their sum is drawn as one Gaussian of standard deviation ``hypot(detection_std,
+        noise_std)``: the same distribution with half the random numbers.
+        """
+        shape = (n, self.rig.n_features)
+        if type(self.sensor) is ProjectedSensor and type(self.noise_model) is GaussianNoise:
+            return math.hypot(self.sensor.detection_std, self.noise_model.std) * rng.standard_normal(shape)
+        return self.sensor.draw(rng, n) + self.noise_model.sample(rng, shape)
+
     def _draw_measurement_noise(self) -> None:
-        """Draw the next chunk of measurement randomness: the sensor's, then the added noise."""
+        """Draw the next chunk of measurement randomness (the sensor's, then the added noise)."""
         n = min(self.sensor.chunk_size, self._measurements_per_chunk())
-        draws = self.sensor.draw(self._measurement_rng, n)
-        added = self.noise_model.sample(self._measurement_rng, (n, self.rig.n_features))
         if self.sensor.additive:
             # The sensor's draws are pixel errors too: one sum per step instead of a call. And
             # where every coordinate's noise is below the workspace's visibility margin, the
             # measurement is visible whatever the pose: no test needed at that step.
-            self._pixel_noise, self._sensor_draws = draws + added, None
+            self._pixel_noise, self._sensor_draws = self._pixel_errors(self._measurement_rng, n), None
             self._surely_visible = (np.abs(self._pixel_noise).max(axis=1) < self._visibility_margin).tolist()
         else:
-            self._pixel_noise, self._sensor_draws, self._surely_visible = added, draws, None
+            self._sensor_draws = self.sensor.draw(self._measurement_rng, n)
+            self._pixel_noise = self.noise_model.sample(self._measurement_rng, (n, self.rig.n_features))
+            self._surely_visible = None
         self._draw_row = 0
 
     def _measure_next(self) -> tuple[np.ndarray, bool]:
