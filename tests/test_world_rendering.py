@@ -55,3 +55,24 @@ def test_dots_rings_and_path_are_drawn_where_they_belong():
             left + int(mean[0]) - 2 : left + int(mean[0]) + 3,
         ]
         assert np.any(np.all(np.abs(patch - PATH_COLOUR) < 80, axis=-1))
+
+
+def test_an_episode_can_be_filmed(tmp_path):
+    """Encode render() frames as a video at the env's render_fps and read them back (OpenCV's encoder;
+    Gymnasium's RecordVideo needs moviepy, which is not a dependency)."""
+    import cv2
+
+    env = gym.make("vs_gym/StereoPositioning-v0", render_mode="rgb_array")
+    env.reset(seed=1)
+    height, width, _ = frame_shape(env.unwrapped.rig)
+    path = str(tmp_path / "episode.mp4")
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), env.metadata["render_fps"], (width, height))
+    assert writer.isOpened()
+    for _ in range(6):
+        env.step(env.action_space.sample())
+        writer.write(env.render()[:, :, ::-1])
+    writer.release()
+    capture = cv2.VideoCapture(path)
+    assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
+    ok, first = capture.read()
+    assert ok and first.shape == (height, width, 3)

@@ -91,7 +91,9 @@ class ProjectedSensor(FeatureSensor):
     def draw(self, rng, n_measurements):
         """``N(0, detection_std^2)`` pixel errors, shape ``(n_measurements, m)`` (px)."""
         # Drawn even when detection_std is 0, so every configuration consumes the same stream.
-        return self.detection_std * rng.standard_normal((n_measurements, self.rig.n_features))
+        errors = rng.standard_normal((n_measurements, self.rig.n_features))
+        errors *= self.detection_std
+        return errors
 
     def measure_drawn(self, joint_positions, draws):
         """Projected centres at each pose plus the drawn detection errors (px)."""

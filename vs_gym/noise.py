@@ -55,7 +55,9 @@ class GaussianNoise(NoiseModel):
         The standard normals are drawn even when ``std`` is 0, so that a run with and a run
         without noise on the same seed consume the random stream alike.
         """
-        return self.std * rng.standard_normal(size=shape)
+        noise = rng.standard_normal(size=shape)
+        noise *= self.std
+        return noise
 
 
 @dataclass(frozen=True)

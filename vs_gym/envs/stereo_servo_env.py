@@ -94,6 +94,7 @@ class StereoServoEnv(gym.Env):
         self._features = np.zeros(m)
         self._step_index = 0
         self._desired = np.zeros((1, m))
+        self._last_row = 0
         self._desired_joints = np.zeros((1, stage.n_joints))
         self._measurement_rng = np.random.default_rng(0)
         self._pixel_noise = np.zeros((0, m))
@@ -171,6 +172,7 @@ class StereoServoEnv(gym.Env):
         self._desired = self._teach(self._desired_joints, teach_rng)
         self._desired_joints.flags.writeable = False
         self._desired.flags.writeable = False
+        self._last_row = len(self._desired) - 1
         self._measurement_rng = measurement_rng
         self._pixel_noise = np.zeros((0, self.rig.n_features))
         self._draw_row = 0
@@ -221,7 +223,7 @@ class StereoServoEnv(gym.Env):
         self._features = features
         if self.render_mode is not None:
             self._path.append(features)
-        last_row = len(self._desired) - 1
+        last_row = self._last_row
         row = step_index if step_index < last_row else last_row
         desired = self._desired[row]
         feature_error = self._feature_error(desired, features)
@@ -282,7 +284,9 @@ class StereoServoEnv(gym.Env):
         """
         shape = (n, self.rig.n_features)
         if type(self.sensor) is ProjectedSensor and type(self.noise_model) is GaussianNoise:
-            return math.hypot(self.sensor.detection_std, self.noise_model.std) * rng.standard_normal(shape)
+            errors = rng.standard_normal(shape)
+            errors *= math.hypot(self.sensor.detection_std, self.noise_model.std)
+            return errors
         return self.sensor.draw(rng, n) + self.noise_model.sample(rng, shape)
 
     def _draw_measurement_noise(self) -> None:

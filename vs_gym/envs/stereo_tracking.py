@@ -124,6 +124,7 @@ class StereoTrackingEnv(StereoServoEnv):
         self.n_trajectories = _check_count("n_trajectories", n_trajectories, 1)
         self.points_per_trajectory = _check_count("points_per_trajectory", points_per_trajectory, 2)
         self.warmup_steps = _check_count("warmup_steps", warmup_steps, 0)
+        self._episode_length = self.warmup_steps + self.n_trajectories * self.points_per_trajectory
         if not 0.0 <= bow <= 0.5:
             raise ValueError(f"bow must be in [0, 0.5] (fraction of the joint range), got {bow!r}")
         self.bow = float(bow)
@@ -133,7 +134,7 @@ class StereoTrackingEnv(StereoServoEnv):
     @property
     def episode_length(self) -> int:
         """Number of steps of an episode: warm-up plus every reference."""
-        return self.warmup_steps + self.n_trajectories * self.points_per_trajectory
+        return self._episode_length
 
     def _plan_references(self, rng):
         self.trajectories = link_trajectories(
@@ -154,4 +155,4 @@ class StereoTrackingEnv(StereoServoEnv):
             return False
         trajectory, reference = divmod(tracking_step - 1, self.points_per_trajectory)
         info["phase"], info["trajectory"], info["reference"] = "tracking", trajectory, reference + 1
-        return self._step_index >= self.episode_length
+        return self._step_index >= self._episode_length
