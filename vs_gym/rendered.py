@@ -6,13 +6,17 @@
    boundary points, a convex polygon) into a grey-level image, with ``cv2.fillConvexPoly`` at
    sub-pixel precision (``shift_bits`` fractional bits) and anti-aliased (``cv2.LINE_AA``): a
    black dot (grey level ``dot_level``) on a white plate (``background_level``);
-2. adds Gaussian grey-level noise (``image_noise_std`` grey levels) and digitises to 8 bits;
+2. adds Gaussian grey-level noise (``image_noise_std`` grey levels) and digitises to 8 bits
+   (rounding and saturating, as a frame grabber does);
 3. thresholds half-way between plate and dot, labels the blobs with
-   ``cv2.connectedComponentsWithStats`` and takes, in each dot's tracking window, the blob
-   nearest to the window's centre;
-4. measures that blob's centroid with intensity-weighted moments (``cv2.moments`` of the
+   ``cv2.connectedComponents`` and takes, in each dot's tracking window, the blob that covers
+   the window's centre (else the blob of at least ``MIN_BLOB_AREA_PX`` pixels whose centroid
+   is nearest to it);
+4. measures that blob's centroid with intensity-weighted moments ``m00, m10, m01`` of the
    darkness ``background_level - I`` over the blob dilated by ``DILATION_PX``, so that the
-   anti-aliased rim counts with its partial weight).
+   anti-aliased rim counts with its partial weight. They are what ``cv2.moments`` returns,
+   computed for all windows in one product (a test checks them against ``cv2.moments`` and
+   ``cv2.connectedComponentsWithStats`` on full frames).
 
 The detection error is therefore the real one of a blob detector, including the perspective
 bias: the centroid of a projected disc is the centre of an ellipse, not the projection of the
@@ -26,8 +30,8 @@ Interpretations, stated where they matter:
   each dot is drawn and searched, each window of a white image holding that dot alone. On a
   white plate this is the same as cutting the window out of the full 768 x 576 frame as long as
   no other dot enters the window; the constructor checks that over the workspace and raises
-  otherwise. It is what a tracking vision system does, and it makes a step about 50 times
-  cheaper than full frames.
+  otherwise. It is what a tracking vision system does, and it processes ten 32 x 32 windows
+  (10,240 pixels) instead of two frames of 442,368 pixels.
 - **Matching.** The pattern is asymmetric, so detections could be matched to dots by the
   pattern's geometry; a tracker does it more simply, and so does this sensor: a dot's window
   is centred on its predicted position (the projection of the dot's centre, what a tracker

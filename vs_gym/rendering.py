@@ -96,6 +96,8 @@ def _even(value: float) -> int:
 
 
 def _fixed(value):
-    """Coordinates (px) in OpenCV's fixed point of ``SHIFT_BITS`` fractional bits."""
+    """Coordinates (px) in OpenCV's fixed point of ``SHIFT_BITS`` fractional bits: int, tuple or array."""
     scaled = np.rint(np.asarray(value, dtype=float) * (1 << SHIFT_BITS)).astype(np.int32)
-    return tuple(scaled.tolist()) if scaled.ndim == 1 else (int(scaled) if scaled.ndim == 0 else scaled)
+    if scaled.ndim == 0:
+        return int(scaled)
+    return tuple(scaled.tolist()) if scaled.ndim == 1 else scaled

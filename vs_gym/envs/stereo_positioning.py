@@ -39,10 +39,17 @@ class StereoPositioningEnv(StereoServoEnv):
     env = gym.make("vs_gym/StereoPositioning-v0", n_points=5, noise_std=0.0, tolerance=1.0)
     ```
 
-    `n_points`, `noise_std`, `feature_mode`, `render_mode` as for tracking; `tolerance`
-    (px, > 0, default 1.0). With noise the measured error cannot fall much below the noise
+    `n_points`, `noise_std`, `feature_mode` ("projected" or "rendered"), `detection_std`,
+    `image_noise_std`, `noise_model`, `stage`, `cameras`, `render_mode` as for tracking;
+    `tolerance` (px, > 0, default 1.0). With noise the measured error cannot fall much below the noise
     itself (about 1.25 ``noise_std`` for the mean distance of two noisy centroids), so raise the
     tolerance with it.
+
+    ## Randomness
+
+    ``reset(seed=...)`` fixes the start, the goal, its taught features and the measurement
+    noise (drawn ahead in chunks of 128 steps, independent of the actions): common random
+    numbers, as for tracking.
 
     ## Version History
 

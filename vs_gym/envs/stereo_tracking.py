@@ -23,7 +23,8 @@ class StereoTrackingEnv(StereoServoEnv):
     and 700 mm away. The dots' centroids must follow references that move every control
     period along linked "twisted quadratic" trajectories in joint space, taught by showing
     (the desired features were measured with the stage at each reference, with the same
-    detection error and noise as the measurements). The controller
+    detection error and noise as the measurements; a reference held for several steps is one
+    pose, taught once). The controller
     does not know the references' future, nor the cameras, nor the stage's kinematics.
 
     An episode: the stage starts at the first reference; the reference holds there for
@@ -65,6 +66,11 @@ class StereoTrackingEnv(StereoServoEnv):
     ``warmup_steps + n_trajectories * points_per_trajectory``, 1503 by default), or when a dot
     leaves either image (``info["termination_reason"]`` says so). Never truncated by the
     environment.
+
+    ## Rendering
+
+    ``render_mode="rgb_array"``: both camera views side by side at half size (776 x 312 px with
+    the default cameras; :func:`vs_gym.rendering.draw_stereo_views`), at ``render_fps`` 25.
 
     ## Randomness
 
