@@ -90,7 +90,7 @@ class SB3Agent(Agent):
         Raises
         ------
         ValueError
-            If the directory lacks the model or its configuration.
+            If the directory lacks the model, its statistics or its configuration.
 
         Notes
         -----
@@ -101,16 +101,14 @@ class SB3Agent(Agent):
         directory = Path(path)
         if directory.is_file():
             directory = directory.parent
-        missing = [file for file in (MODEL_FILE, CONFIG_FILE) if not (directory / file).is_file()]
+        missing = [file for file in (MODEL_FILE, NORMALIZER_FILE, CONFIG_FILE) if not (directory / file).is_file()]
         if missing:
             raise ValueError(f"path must be a run directory of 'vs-gym train' holding {missing}, got {str(path)!r}")
         config = yaml.safe_load((directory / CONFIG_FILE).read_text())
         model = algorithm_class(config["algo"]).load(directory / MODEL_FILE, device=device)
-        normalizer = None
-        if (directory / NORMALIZER_FILE).is_file():
-            # SB3's VecNormalize.load does the same, then attaches an env we do not need.
-            with open(directory / NORMALIZER_FILE, "rb") as file:
-                normalizer = pickle.load(file)
+        # SB3's VecNormalize.load does the same, then attaches an env we do not need.
+        with open(directory / NORMALIZER_FILE, "rb") as file:
+            normalizer = pickle.load(file)
         agent = cls(model, config["observation"], normalizer, name=name or config["algo"].upper())
         agent.config = config
         return agent
