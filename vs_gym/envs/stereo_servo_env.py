@@ -178,7 +178,9 @@ class StereoServoEnv(gym.Env):
         self._draw_row = 0
         self._q = tuple(float(value) for value in start)
         self._step_index = 0
-        self._features, _ = self._measure_next()
+        features, visible = self._measure_next()
+        # A detector only reports centroids inside the image (the first step then ends the episode).
+        self._features = features if visible else np.clip(features, self.rig.image_lower, self.rig.image_upper)
         self._path.clear()
         if self.render_mode is not None:
             self._path.append(self._features)
