@@ -179,7 +179,7 @@ class StereoServoEnv(gym.Env):
         self._q = tuple(float(value) for value in start)
         self._step_index = 0
         features, visible = self._measure_next()
-        # A detector only reports centroids inside the image (the first step then ends the episode).
+        # A detector only reports centroids inside the image, as in step().
         self._features = features if visible else np.clip(features, self.rig.image_lower, self.rig.image_upper)
         self._path.clear()
         if self.render_mode is not None:
