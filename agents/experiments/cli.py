@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 import time
@@ -156,7 +157,9 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
 def _training_module():
     """``agents.experiments.training``, imported on demand (it needs Stable-Baselines3)."""
     try:
-        from agents.experiments import training
+        # import_module, not ``from ... import``, so that a module blocked in sys.modules is
+        # reported even after another part of the process imported it.
+        training = importlib.import_module("agents.experiments.training")
     except ModuleNotFoundError as error:
         if error.name == "agents.experiments.training":
             raise SystemExit(
