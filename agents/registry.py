@@ -5,7 +5,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 
-from agents.base import ServoAgent
+from agents.base import Agent, ServoAgent
 from agents.estimators import (
     BroydenEstimator,
     FundamentalMatrixEstimator,
@@ -59,24 +59,37 @@ def estimator_options(name: str) -> list[str]:
     return [option for option in parameters if option not in fixed and option != "self"]
 
 
+def _load_sb3(path):
+    from agents.sb3_agent import SB3Agent  # needs the rl extra: imported only when asked for
+
+    return SB3Agent.load(path)
+
+
+#: Learned agents: not an estimator plus a law, but a saved policy. Name -> loader(**options).
+#: Kept out of :func:`available` because each needs a path to a saved run.
+_LEARNED: dict[str, Callable] = {"SB3": _load_sb3}
+
+
 def make(
     name: str,
-    joint_step_limit,
+    joint_step_limit=None,
     law: str = "predictive",
     gain: float = 1.0,
     exploration_fraction: float = 0.25,
     **options,
-) -> ServoAgent:
+) -> Agent:
     """Build the agent called ``name``.
 
     Parameters
     ----------
     name : str
         One of :func:`available`: ``3LAST``, ``3+REL``, ``10LASTW``, ``10+REL``, ``FUNDMAT``,
-        ``BROYDEN``, ``RLS``, ``KALMAN``, ``ORACLE``.
+        ``BROYDEN``, ``RLS``, ``KALMAN``, ``ORACLE``; or ``SB3`` with ``path=`` a run saved by
+        ``vs-gym train`` (its directory or its ``model.zip``; needs the ``rl`` extra).
     joint_step_limit : array_like
         The environment's per-period joint step limit ``(mm, deg, deg)``
-        (``env.unwrapped.joint_step_limit``).
+        (``env.unwrapped.joint_step_limit``). Required by every classical agent; a saved
+        policy carries its own action scaling.
     law, gain, exploration_fraction
         See :class:`agents.base.ServoAgent`.
     **options
@@ -89,6 +102,12 @@ def make(
     ValueError
         For an unknown name or option, listing the valid ones.
     """
+    if name in _LEARNED:
+        if set(options) != {"path"}:
+            raise ValueError(f"agent {name!r} takes exactly one option, path=..., got {sorted(options)}")
+        return _LEARNED[name](options["path"])
+    if joint_step_limit is None:
+        raise ValueError(f"agent {name!r} needs joint_step_limit (env.unwrapped.joint_step_limit, mm and deg)")
     estimator, fixed = _lookup(name)
     valid = estimator_options(name)
     unknown = sorted(set(options) - set(valid))
@@ -108,5 +127,5 @@ def make(
 
 def _lookup(name: str):
     if name not in _ESTIMATORS:
-        raise ValueError(f"unknown agent {name!r}; valid names: {available()}")
+        raise ValueError(f"unknown agent {name!r}; valid names: {available() + list(_LEARNED)}")
     return _ESTIMATORS[name]

@@ -9,6 +9,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+import agents
+
 pytest.importorskip("stable_baselines3")
 import torch  # noqa: E402
 
@@ -197,8 +199,9 @@ def test_train_save_reload_gives_the_same_actions(algo, tmp_path):
         batched_actions, [SB3Agent.load(path).predict(observations[i])[0] for i in (5, 9)], rtol=1e-5, atol=1e-6
     )
 
-    # The best model of the evaluation loads on its own.
+    # The best model of the evaluation loads on its own; the registry loads the same run.
     assert SB3Agent.load(path / "best").predict(observations[0])[0].shape == (3,)
+    np.testing.assert_allclose(agents.make("SB3", path=path / "model.zip").predict(observations[0])[0], actions[0])
 
     # One scored episode, by hand with the recorder and through the experiments harness.
     env = tiny_env(0.5)

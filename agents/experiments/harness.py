@@ -68,7 +68,7 @@ def make_agent(name: str, env, law: str = "predictive", seed: int = 0, **options
     ----------
     name : str
         A name of :func:`agents.available`, or ``SB3:PATH`` for a saved Stable-Baselines3 policy
-        (loaded with ``agents.sb3_agent.SB3Agent.load(PATH)``, imported only then).
+        (loaded with ``agents.make("SB3", path=PATH)``).
     env : gymnasium.Env
         The environment the agent will drive (wrapped or not).
     law : str
@@ -89,9 +89,7 @@ def make_agent(name: str, env, law: str = "predictive", seed: int = 0, **options
     - ``jacobian_source``: ``env.unwrapped.true_jacobian`` (privileged; only ORACLE takes it).
     """
     if is_sb3_spec(name):
-        from agents.sb3_agent import SB3Agent
-
-        return SB3Agent.load(name[len(SB3_PREFIX) :])
+        return agents.make("SB3", path=name[len(SB3_PREFIX) :])
     unwrapped = env.unwrapped
     accepted = agents.estimator_options(name)
     if "fundamental_matrix" in accepted and "fundamental_matrix" not in options:
