@@ -175,6 +175,8 @@ class ServoAgent(Agent):
                     initial = Exploration.initial_jacobian(controller.exploration_moves)
                     if initial is not None:
                         controller.estimator.initialize(initial, controller.exploration_moves)
+                    else:  # degenerate moves (a joint at its limit, say): explore again
+                        controller.exploration_moves = []
             else:
                 last_good = controller.estimator.J
                 controller.estimator.update(move)

@@ -82,7 +82,11 @@ class JacobianEstimator:
     attribute ``J`` (m x n; px/mm, px/deg).
 
     Lifecycle: :meth:`initialize` with the initial Jacobian of the exploratory moves (and those
-    moves), then :meth:`update` after every further move.
+    moves), then :meth:`update` after every further move. ``update`` assigns a new array to
+    ``J`` rather than writing into the old one, so that :class:`agents.base.ServoAgent` can
+    restore the last good estimate if an update ever produces a non-finite one.
+
+    A new estimator is one subclass plus a line ``agents.register("NAME", MyEstimator)``.
     """
 
     #: Current estimate of the image Jacobian, shape (m, n), or None before initialisation.
