@@ -62,17 +62,26 @@ class Exploration:
             raise ValueError(f"exploration fraction must be in (0, 1], got {fraction!r}")
         self.fraction = float(fraction)
 
-    def action(self, index: int, n_joints: int) -> np.ndarray:
-        """Normalised action of exploratory move ``index`` (joint ``index`` alone)."""
+    #: A move smaller than this in every joint (mm, deg) did not happen (the stage's precision
+    #: is 0.001): it is not counted as an exploratory move.
+    MIN_JOINT_STEP = 1e-6
+
+    #: Exploratory moves whose joint steps are more ill-conditioned than this are explored again.
+    MAX_CONDITION = 1e6
+
+    def action(self, index: int, n_joints: int, reverse: bool = False) -> np.ndarray:
+        """Normalised action of exploratory move ``index`` (joint ``index`` alone, backwards if ``reverse``)."""
         action = np.zeros(n_joints)
-        action[index] = self.fraction
+        action[index] = -self.fraction if reverse else self.fraction
         return action
 
-    @staticmethod
-    def initial_jacobian(moves: list[Move]) -> np.ndarray | None:
-        """``J_0`` from the moves: the least-squares solution of ``dS = J dQ`` (None if degenerate)."""
+    @classmethod
+    def initial_jacobian(cls, moves: list[Move]) -> np.ndarray | None:
+        """``J_0 = dS dQ^-1`` from the moves (least squares); None if they are not independent."""
         joint_steps = np.array([move.joint_step for move in moves])
         feature_steps = np.array([move.feature_step for move in moves])
+        if not np.linalg.cond(joint_steps) < cls.MAX_CONDITION:
+            return None
         solution = safe_solve(joint_steps, feature_steps)
         return None if solution is None else solution.T
 
@@ -84,6 +93,7 @@ class _Controller:
         self.estimator = estimator
         self.estimator.reset()
         self.exploration_moves: list[Move] = []
+        self.stalled_moves = 0
         self.previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # joints, features, desired
 
 
@@ -170,12 +180,16 @@ class ServoAgent(Agent):
             previous_joints, previous_features, previous_desired = controller.previous
             move = Move.between(previous_joints, previous_features, joints, features)
             if controller.estimator.J is None:
-                controller.exploration_moves.append(move)
+                if np.abs(move.joint_step).max() > Exploration.MIN_JOINT_STEP:
+                    controller.exploration_moves.append(move)
+                    controller.stalled_moves = 0
+                else:  # the stage did not move (a joint at its limit): try the other way
+                    controller.stalled_moves += 1
                 if len(controller.exploration_moves) == self.n_joints:
                     initial = Exploration.initial_jacobian(controller.exploration_moves)
                     if initial is not None:
                         controller.estimator.initialize(initial, controller.exploration_moves)
-                    else:  # degenerate moves (a joint at its limit, say): explore again
+                    else:
                         controller.exploration_moves = []
             else:
                 last_good = controller.estimator.J
@@ -187,7 +201,7 @@ class ServoAgent(Agent):
         controller.previous = (joints, features, desired)
         if controller.estimator.J is None:
             index = len(controller.exploration_moves) % self.n_joints
-            return self.exploration.action(index, self.n_joints)
+            return self.exploration.action(index, self.n_joints, reverse=controller.stalled_moves % 2 == 1)
         step = self.law.joint_step(controller.estimator.J, features, desired, previous_desired)
         return self.normalise(step)
 

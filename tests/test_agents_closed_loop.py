@@ -137,3 +137,17 @@ def test_evaluate_policy_runs_every_agent(name):
     # (about 0.5 for ORACLE, 5.5 for 3+REL, the worst).
     assert np.isfinite(mean_reward)
     assert -20.0 * env.unwrapped.episode_length < mean_reward < 0.0
+
+
+def test_degenerate_exploration_is_started_again():
+    """Exploratory moves that did not move the stage (held at a limit) give no J_0; the agent explores again."""
+    true_jacobian = np.arange(1.0, 25.0).reshape(8, 3) / 10.0
+    agent = agents.make("RLS", joint_step_limit=[6.0, 3.0, 4.0])
+    joints, desired = np.zeros(3), np.full(8, 100.0)
+    for stalled in (True, True, True, True, False, False, False, False):
+        observation = {"features": true_jacobian @ joints, "joints": joints.copy(), "desired": desired}
+        action, _ = agent.predict(observation)
+        assert np.isfinite(action).all()
+        if not stalled:
+            joints = joints + action * np.array([6.0, 3.0, 4.0])
+    np.testing.assert_allclose(agent.jacobian, true_jacobian, atol=1e-9)
