@@ -1,0 +1,21 @@
+"""The examples run and do what their docstrings say."""
+
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
+
+import numpy as np
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def test_quickstart_tracks_every_reference(capsys):
+    quickstart = runpy.run_path(str(EXAMPLES / "quickstart.py"))
+    summary = quickstart["main"](seed=3)
+    # 50 trajectories of 30 references, every one tracked, to within a few px and mm of the
+    # references (the proportional law with the true Jacobian lags one reference step).
+    assert summary["tracking_steps"] == 50 * 30
+    assert np.isfinite(list(summary.values())).all()
+    assert summary["rms_feature_error_px"] < 10.0 and summary["index_2"] < 5.0
+    assert "index_0" in capsys.readouterr().out
