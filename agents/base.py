@@ -15,7 +15,7 @@ import copy
 
 import numpy as np
 
-from agents.estimators.base import JacobianEstimator, Move
+from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
 from agents.laws import ControlLaw, make_law
 from agents.linalg import safe_solve
 
@@ -61,10 +61,6 @@ class Exploration:
         if not 0.0 < fraction <= 1.0:
             raise ValueError(f"exploration fraction must be in (0, 1], got {fraction!r}")
         self.fraction = float(fraction)
-
-    #: A move smaller than this in every joint (mm, deg) did not happen (the stage's precision
-    #: is 0.001): it is not counted as an exploratory move.
-    MIN_JOINT_STEP = 1e-6
 
     #: Exploratory moves whose joint steps are more ill-conditioned than this are explored again.
     MAX_CONDITION = 1e6
@@ -180,7 +176,7 @@ class ServoAgent(Agent):
             previous_joints, previous_features, previous_desired = controller.previous
             move = Move.between(previous_joints, previous_features, joints, features)
             if controller.estimator.J is None:
-                if np.abs(move.joint_step).max() > Exploration.MIN_JOINT_STEP:
+                if np.linalg.norm(move.joint_step) >= MIN_JOINT_STEP:
                     controller.exploration_moves.append(move)
                     controller.stalled_moves = 0
                 else:  # the stage did not move (a joint at its limit): try the other way
