@@ -58,3 +58,40 @@ def test_recorder_keeps_only_tracking_steps():
 def test_recorder_without_tracking_steps_raises():
     with pytest.raises(ValueError, match="tracking"):
         EpisodeRecorder(n_trajectories=1).log()
+
+
+def _tracked_log(**env_options):
+    import gymnasium as gym
+
+    import vs_gym  # noqa: F401
+
+    env = gym.make("vs_gym/StereoTracking-v0", n_trajectories=2, points_per_trajectory=5, **env_options)
+    recorder = EpisodeRecorder(env.unwrapped.n_trajectories)
+    observation, info = env.reset(seed=4)
+    recorder.record(observation, info)
+    rng = np.random.default_rng(0)
+    terminated = False
+    while not terminated:
+        observation, _, terminated, _, info = env.step(rng.uniform(-0.3, 0.3, 3).astype(np.float32))
+        recorder.record(observation, info)
+    return env.unwrapped.rig, recorder.log()
+
+
+def test_noise_free_index_0_equals_index_0_when_nothing_is_noisy():
+    from vs_gym.metrics import noise_free_index_0
+
+    rig, log = _tracked_log(noise_std=0.0, detection_std=0.0)
+    assert noise_free_index_0(rig, log) == pytest.approx(index_0(log), rel=1e-12)
+
+
+def test_noise_free_index_0_uses_the_true_centroids_of_both_poses():
+    from vs_gym.metrics import noise_free_index_0
+
+    rig, log = _tracked_log(noise_std=0.5)
+    by_hand = 0.0
+    for joints, desired_joints in zip(log.joints, log.desired_joints, strict=True):
+        difference = (rig.features(desired_joints) - rig.features(joints)).reshape(-1, 2)
+        by_hand += np.linalg.norm(difference, axis=1).sum()
+    expected = by_hand / (rig.n_points * 2 * log.n_trajectories)
+    assert noise_free_index_0(rig, log) == pytest.approx(expected, rel=1e-12)
+    assert noise_free_index_0(rig, log) != pytest.approx(index_0(log), rel=1e-3)  # the noise does count in index 0

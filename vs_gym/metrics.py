@@ -23,7 +23,7 @@ encoders', exact in the simulation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -115,6 +115,27 @@ def index_1(log: EpisodeLog) -> float:
 def index_2(log: EpisodeLog) -> float:
     """Paper's Index 2: mean joint-space distance to the reference per reference point."""
     return float(np.linalg.norm(log.joint_errors(), axis=1).sum() / len(log.joints))
+
+
+def noise_free_index_0(rig, log: EpisodeLog) -> float:
+    """Index 0 as a perfect detector would see it (px): beyond the paper, from ground truth.
+
+    The same sum as :func:`index_0`, but between the noise-free features at the reference joint
+    positions and at the encoders' positions (``rig.features_many``), so that neither the
+    taught references' nor the current measurements' noise counts. With noise, the paper's
+    Index 0 mixes the tracking error with about 0.9 px per reference of pure measurement noise
+    (two noisy centroids of 0.5 px); this one is the tracking error alone. It reads the
+    simulator's ground truth, so only the experiment layer computes it.
+
+    Parameters
+    ----------
+    rig : vs_gym.rig.StereoRig
+        The rig of the episode (``env.unwrapped.rig``).
+    log : EpisodeLog
+        The episode's tracking steps.
+    """
+    truth = replace(log, features=rig.features_many(log.joints), desired=rig.features_many(log.desired_joints))
+    return index_0(truth)
 
 
 def summarize(log: EpisodeLog) -> dict[str, float]:

@@ -49,6 +49,7 @@ CSV_COLUMNS = (
     "index_2",
     "rms_feature_error_px",
     "max_feature_error_px",
+    "index_0_noise_free",
     "failures",
     "failure_reason",
     "completed",

@@ -18,7 +18,7 @@ import numpy as np
 
 import agents
 import vs_gym  # noqa: F401  (registers the environments)
-from vs_gym.metrics import EpisodeRecorder, summarize
+from vs_gym.metrics import EpisodeRecorder, noise_free_index_0, summarize
 
 #: Prefix of an ``--agents`` entry naming a saved Stable-Baselines3 policy: ``SB3:path/to/model.zip``.
 SB3_PREFIX = "SB3:"
@@ -131,7 +131,8 @@ def run_episode(
     -------
     dict
         The indices and statistics of :func:`vs_gym.metrics.summarize` over the tracked steps
-        (NaN if none was tracked), plus ``completed`` (every reference was tracked), ``failures``
+        (NaN if none was tracked) and :func:`vs_gym.metrics.noise_free_index_0`, plus
+        ``completed`` (every reference was tracked), ``failures``
         (1 if the run failed, else 0), ``failure_reason`` ("" if none: a dot left an image, a
         non-finite action, a numerical error of the agent, or runaway steps), ``steps``,
         ``runaway_steps``, ``clipped_steps``, ``predict_time_s``, ``env_time_s`` (s).
@@ -181,9 +182,11 @@ def run_episode(
         steps_text = "1 step" if runaway_steps == 1 else f"{runaway_steps} steps"
         reasons.append(f"runaway: mean centroid error above {runaway_feature_error_px:g} px in {steps_text}")
     try:
-        scores = summarize(recorder.log())
+        log = recorder.log()
+        scores = {**summarize(log), "index_0_noise_free": noise_free_index_0(env.unwrapped.rig, log)}
     except ValueError:  # the episode ended before tracking started
         scores = {"index_0": math.nan, "index_1": math.nan, "index_2": math.nan, "tracking_steps": 0}
+        scores["index_0_noise_free"] = math.nan
     completed = scores["tracking_steps"] == env.unwrapped.n_trajectories * env.unwrapped.points_per_trajectory
     return {
         **scores,
