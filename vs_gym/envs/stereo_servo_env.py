@@ -322,8 +322,9 @@ class StereoServoEnv(gym.Env):
 
     def _feature_error(self, desired: np.ndarray, features: np.ndarray) -> float:
         """Mean distance between desired and measured centroids, over dots and cameras (px)."""
-        difference = desired - features
-        return float(np.add.reduce(np.hypot(difference[0::2], difference[1::2]))) * self._inverse_dot_count
+        # On a list of floats: for 10-20 coordinates, cheaper than three numpy calls.
+        difference = (desired - features).tolist()
+        return sum(map(math.hypot, difference[0::2], difference[1::2])) * self._inverse_dot_count
 
     def _info(self, move, step_clipped, at_joint_limit, feature_error, row: int = 0) -> dict:
         desired_joints = self._desired_joints[row]
