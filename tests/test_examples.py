@@ -19,3 +19,12 @@ def test_quickstart_tracks_every_reference(capsys):
     assert np.isfinite(list(summary.values())).all()
     assert summary["rms_feature_error_px"] < 10.0 and summary["index_2"] < 5.0
     assert "index_0" in capsys.readouterr().out
+
+
+def test_outlier_robustness_runs_every_agent_on_paired_seeds(capsys):
+    example = runpy.run_path(str(EXAMPLES / "outlier_robustness.py"))
+    results = example["main"](seeds=(0,), trajectories=2)
+    assert set(results) == set(example["AGENTS"])
+    for name in ("10+REL", "FUNDMAT", "RLS", "KALMAN", "ORACLE"):
+        assert np.isfinite(results[name]["index_2"]) and results[name]["failures"] == 0
+    assert "noise-free index 0" in capsys.readouterr().out
