@@ -92,8 +92,9 @@ class Stage:
     def plate_pose(self, q) -> tuple[np.ndarray, np.ndarray]:
         """Rotation and position of the plate frame in the world.
 
-        This is the closed form of the chain in :meth:`plate_pose_and_derivatives`, written out
-        because it runs at every simulation step.
+        The closed form of the chain in :meth:`plate_pose_and_derivatives` (a test checks that
+        the two agree). The simulation step does not call it: :meth:`vs_gym.rig.StereoRig.features_at`
+        folds the same kinematics into one matrix product.
 
         Parameters
         ----------

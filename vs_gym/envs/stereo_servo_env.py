@@ -92,7 +92,7 @@ class StereoServoEnv(gym.Env):
         self._inverse_dot_count = 1.0 / (m // 2)
         self._q = (0.0, 0.0, 0.0)
         self._features = np.zeros(m)
-        self._step_index = 0
+        self._step_index = self._row = 0
         self._desired = np.zeros((1, m))
         self._last_row = 0
         self._desired_joints = np.zeros((1, stage.n_joints))
@@ -132,10 +132,6 @@ class StereoServoEnv(gym.Env):
     def _measurements_per_chunk(self) -> int:
         """How many measurements' noise to draw at once (at most the sensor's ``chunk_size``)."""
         return 128
-
-    def _reference_row(self, step_index: int) -> int:
-        """Row of the references that is desired at a step."""
-        return min(step_index, len(self._desired) - 1)
 
     # --- privileged channels (ground truth; controllers other than ORACLE never read them) -
     @property
@@ -177,7 +173,7 @@ class StereoServoEnv(gym.Env):
         self._pixel_noise = np.zeros((0, self.rig.n_features))
         self._draw_row = 0
         self._q = tuple(float(value) for value in start)
-        self._step_index = 0
+        self._step_index = self._row = 0
         features, visible = self._measure_next()
         # A detector only reports centroids inside the image, as in step().
         self._features = features if visible else np.clip(features, self.rig.image_lower, self.rig.image_upper)
@@ -226,7 +222,8 @@ class StereoServoEnv(gym.Env):
         if self.render_mode is not None:
             self._path.append(features)
         last_row = self._last_row
-        row = step_index if step_index < last_row else last_row
+        # The references' last row stays desired once the steps pass it (open-ended tasks).
+        self._row = row = step_index if step_index < last_row else last_row
         desired = self._desired[row]
         feature_error = self._feature_error(desired, features)
         move = (q0 - p0, q1 - p1, q2 - p2)
@@ -245,9 +242,7 @@ class StereoServoEnv(gym.Env):
             return None
         from vs_gym.rendering import draw_stereo_views
 
-        return draw_stereo_views(
-            self.rig, self._features, self._desired[self._reference_row(self._step_index)], self._path
-        )
+        return draw_stereo_views(self.rig, self._features, self._desired[self._row], self._path)
 
     # --- internals ------------------------------------------------------------------------
     @staticmethod
