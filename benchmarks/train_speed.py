@@ -1,4 +1,4 @@
-"""Env steps per second of ``vs-gym train --algo ppo --n-envs N``: the native vector env against the ``DummyVecEnv`` path.
+"""Env steps per second of ``vs-gym train --algo ppo --n-envs N``: native vector env against ``DummyVecEnv``.
 
 ``vs-gym train`` steps on-policy learners (PPO) on the native vector env behind
 :class:`agents.experiments.vec_env.ServoingVecEnv`; before the scale issue it stepped SB3's
