@@ -62,3 +62,27 @@ def test_paper_study_paired_differences_match_scipys_paired_t_interval(tmp_path)
     document.write_text("prose\n<!-- BEGIN a -->\nold\n<!-- END a -->\nmore prose\n")
     assert study["write_sections"](document, {"a": "| new |", "b": "x"}) == ["b"]
     assert document.read_text() == "prose\n<!-- BEGIN a -->\n| new |\n<!-- END a -->\nmore prose\n"
+
+
+def test_vector_batch_gives_each_env_the_run_of_a_single_env(capsys):
+    import gymnasium as gym
+
+    import agents
+    import vs_gym  # noqa: F401
+
+    example = runpy.run_path(str(EXAMPLES / "vector_batch.py"))
+    result = example["main"](n_envs=3, agent_name="KALMAN", noise_std=0.5, n_trajectories=1, seed=7)
+    assert "env steps/s" in capsys.readouterr().out
+    # The second implementation: each env run alone, seeded as the example seeds env i, with a single agent.
+    for index in range(3):
+        env = gym.make("vs_gym/StereoTracking-v0", noise_std=0.5, n_trajectories=1)
+        agent = agents.make("KALMAN", env=env)
+        observation, _ = env.reset(seed=7 + index)
+        errors, done = [], False
+        while not done:
+            action, _ = agent.predict(observation)
+            observation, reward, terminated, truncated, _ = env.step(action)
+            errors.append(-reward)
+            done = terminated or truncated
+        assert result["steps"][index] == len(errors)
+        assert abs(result["mean_error_px"][index] - np.mean(errors)) < 1e-9
