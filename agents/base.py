@@ -282,6 +282,12 @@ class ServoAgent(Agent):
 
     def _start_batch(self, n_envs: int) -> None:
         """A fresh estimator and law from the factories, for a batch of ``n_envs`` envs."""
+        # Measured values of one batch of runs cannot drive another batch: a clear error up front.
+        if self.context.n_envs not in (None, n_envs):
+            raise ValueError(
+                f"the agent's context holds measured values for {self.context.n_envs} env(s) but it drives a batch "
+                f"of {n_envs}: build the context from the batch's seeds, AgentContext.from_env(env, seed=[...])"
+            )
         # A privileged channel of one env cannot drive a batch: a clear error up front.
         if self.privileged and self.context.jacobian_source is not None:
             channel_rows(self.context.jacobian_source(), n_envs, name="jacobian_source")

@@ -95,3 +95,55 @@ class BatchState:
             updated = current.copy()
         updated[slice(None) if envs is None else envs] = values
         setattr(self, name, updated)
+
+
+def per_env_value(name: str, value, check, item_ndim: int = 0):
+    """A setting given once for every env, or once per env (a leading env axis), each checked.
+
+    Estimators take what differs from env to env of a batch (the noise measured at rest, the
+    weakly calibrated ``F`` of each run's seed) this way: one value of rank ``item_ndim`` is
+    shared by every env, an array of rank ``item_ndim + 1`` holds one per env (a single env is
+    the batch of one).
+
+    Parameters
+    ----------
+    name : str
+        The setting's name, for messages.
+    value : float or array_like
+        One value, or one per env.
+    check : callable
+        ``check(name, item) -> item``: validates one env's value (ValueError otherwise).
+    item_ndim : int
+        Rank of one env's value (0 for a number, 2 for a matrix).
+
+    Returns
+    -------
+    The checked shared value, or a read-only float array ``(N, ...)`` of the checked values.
+    """
+    if np.ndim(value) == item_ndim:
+        return check(name, value)
+    array = np.asarray(value, dtype=float)
+    if array.ndim != item_ndim + 1 or len(array) == 0:
+        raise ValueError(
+            f"{name} must be one value of rank {item_ndim} or one per env (rank {item_ndim + 1}, a leading env "
+            f"axis), got shape {array.shape}"
+        )
+    checked = np.array([check(f"{name}[{index}]", item) for index, item in enumerate(array)], dtype=float)
+    checked.setflags(write=False)
+    return checked
+
+
+def check_env_count(name: str, value, n_envs: int, item_ndim: int = 0) -> None:
+    """ValueError unless a per-env ``value`` (:func:`per_env_value`) has ``n_envs`` rows (a shared one fits all)."""
+    if np.ndim(value) > item_ndim and len(value) != n_envs:
+        raise ValueError(
+            f"{name} holds values for {len(value)} env(s) but the estimator drives a batch of {n_envs}: build the "
+            f"context of the batch from one seed per env (AgentContext.from_env(vector_env, seed=[...]))"
+        )
+
+
+def env_rows(value, envs, item_ndim: int = 0):
+    """The rows ``envs`` (indices; None: all) of a per-env value, or a shared value as it is."""
+    if np.ndim(value) <= item_ndim or envs is None:
+        return value
+    return value[envs]

@@ -10,6 +10,11 @@ an agent may know"):
 - the feature noise level (px), measured once at rest (``env.unwrapped.measure_noise``: a few
   still frames, the spread of every coordinate about its mean).
 
+A batch of runs (a vector env, one seed per env) has one context whose measured values, the
+calibration and the noise level, hold one value per env (a leading env axis): each env's is
+the one its run's seed gives alone (:meth:`AgentContext.from_env` with a list of seeds, or
+:meth:`AgentContext.stack` of the runs' contexts), and estimators take them per env.
+
 Not the env's noise model, not the true Jacobian, not the true ``F``. Privileged agents and laws
 (ORACLE, a law that previews the references) get, on request only, two channels bound to the
 LIVE environment: ``jacobian_source()`` (the true Jacobian now) and ``reference_source(steps)``
@@ -30,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.batch import per_env_value
 from vs_gym.validation import check_integer, check_number, check_seed
 
 __all__ = ["AgentContext", "channel_rows", "derived_seed"]
@@ -97,6 +103,17 @@ def _observation_space(env):
     return env.observation_space if space is None else space
 
 
+def _finite_matrix(name: str, value) -> np.ndarray:
+    matrix = np.array(value, dtype=float)
+    if matrix.shape != (3, 3) or not np.isfinite(matrix).all():
+        raise ValueError(f"{name} must be a finite 3 x 3 matrix, got {value!r}")
+    return matrix
+
+
+def _level_px(name: str, value) -> float:
+    return check_number(name, value, low=0.0, unit="px")
+
+
 def _read_only(array) -> np.ndarray:
     array = np.array(array, dtype=float)
     array.setflags(write=False)
@@ -113,14 +130,15 @@ class AgentContext:
         Per-period joint step limit ``(mm, deg, deg)``; actions are joint steps divided by it.
     n_features : int or None
         Number of image features ``m`` (2 coordinates x 2 cameras x points), if known.
-    fundamental_matrix : ndarray, shape (3, 3), or None
+    fundamental_matrix : ndarray, shape (3, 3) or (N, 3, 3), or None
         The weakly calibrated ``F`` (``[x2; 1]^T F [x1; 1] = 0``), never the true one; None if
-        no calibration was made.
-    calibration_residual_px : float or None
-        Held-out point-to-epipolar-line RMS distance of that calibration (px).
-    feature_noise_std : float or None
+        no calibration was made. For a batch of runs, one per env (each run's calibration).
+    calibration_residual_px : float, ndarray (N,) or None
+        Held-out point-to-epipolar-line RMS distance of that calibration (px), or one per env.
+    feature_noise_std : float, ndarray (N,) or None
         Feature noise level measured at rest (px, per coordinate): what the controller's
-        measurements scatter by, detection error and added noise together. None if not measured.
+        measurements scatter by, detection error and added noise together. None if not
+        measured; one per env for a batch of runs.
     jacobian_source : callable or None
         PRIVILEGED. ``jacobian_source()`` -> the true image Jacobian (m x n) at the current pose
         of the live env, or for a vector env the batch of them (N, m, n), one per env
@@ -149,14 +167,17 @@ class AgentContext:
         if self.n_features is not None:
             object.__setattr__(self, "n_features", check_integer("n_features", self.n_features, low=1))
         if self.fundamental_matrix is not None:
-            fundamental = np.array(self.fundamental_matrix, dtype=float)
-            if fundamental.shape != (3, 3) or not np.isfinite(fundamental).all():
-                raise ValueError(f"fundamental_matrix must be a finite 3 x 3 matrix, got {self.fundamental_matrix!r}")
+            fundamental = per_env_value("fundamental_matrix", self.fundamental_matrix, _finite_matrix, item_ndim=2)
             object.__setattr__(self, "fundamental_matrix", _read_only(fundamental))
         for name in ("calibration_residual_px", "feature_noise_std"):
             value = getattr(self, name)
             if value is not None:
-                object.__setattr__(self, name, check_number(name, value, low=0.0, unit="px"))
+                object.__setattr__(self, name, per_env_value(name, value, _level_px))
+        counts = {len(value) for value in self._per_env_values().values()}
+        if len(counts) > 1:
+            raise ValueError(
+                f"per-env context values must all be for the same number of envs, got {self._per_env_shapes()}"
+            )
         for name in ("jacobian_source", "reference_source"):
             value = getattr(self, name)
             if value is not None and not callable(value):
@@ -179,6 +200,69 @@ class AgentContext:
         """Whether the context carries a ground-truth channel."""
         return self.jacobian_source is not None or self.reference_source is not None
 
+    @property
+    def n_envs(self) -> int | None:
+        """Envs the measured values are given for (a batch of runs), or None if they hold one value for any env."""
+        values = self._per_env_values()
+        return len(next(iter(values.values()))) if values else None
+
+    def _per_env_values(self) -> dict:
+        ranks = {"fundamental_matrix": 2, "calibration_residual_px": 0, "feature_noise_std": 0}
+        return {
+            name: getattr(self, name)
+            for name, rank in ranks.items()
+            if getattr(self, name) is not None and np.ndim(getattr(self, name)) > rank
+        }
+
+    def _per_env_shapes(self) -> dict:
+        return {name: np.shape(value) for name, value in self._per_env_values().items()}
+
+    @classmethod
+    def stack(cls, contexts, jacobian_source=None, reference_source=None) -> AgentContext:
+        """The context of a batch of runs from the contexts of its runs (one per env, in order).
+
+        The measured values (``fundamental_matrix``, ``calibration_residual_px``,
+        ``feature_noise_std``) get a leading env axis, each env's the one of its run; the rig's
+        fields (``joint_step_limit``, ``n_features``) must be the same for every run. The
+        privileged channels are not stacked (a run's context reads its own env): pass the
+        batch's own, bound to the live vector env (``vector_env.true_jacobian``).
+
+        Raises
+        ------
+        ValueError
+            For no contexts, contexts of different rigs, a context with a privileged channel,
+            or a measured value present in some contexts only.
+        """
+        contexts = list(contexts)
+        if not contexts or not all(isinstance(context, AgentContext) for context in contexts):
+            raise ValueError(f"contexts must be a non-empty list of AgentContext, got {contexts!r}")
+        first = contexts[0]
+        for context in contexts[1:]:
+            if not np.array_equal(context.joint_step_limit, first.joint_step_limit) or (
+                context.n_features != first.n_features
+            ):
+                raise ValueError("contexts of a batch must be of the same rig (joint_step_limit and n_features)")
+        if any(context.privileged for context in contexts):
+            raise ValueError(
+                "contexts to stack must not carry privileged channels (each is bound to its own env): "
+                "pass the batch's jacobian_source and reference_source"
+            )
+        values = {}
+        for name in ("fundamental_matrix", "calibration_residual_px", "feature_noise_std"):
+            given = [getattr(context, name) for context in contexts]
+            if all(value is None for value in given):
+                continue
+            if any(value is None for value in given) or any(context.n_envs is not None for context in contexts):
+                raise ValueError(f"{name} must be one value in every context to stack, got {given!r}")
+            values[name] = np.array(given, dtype=float)
+        return cls(
+            joint_step_limit=first.joint_step_limit,
+            n_features=first.n_features,
+            jacobian_source=jacobian_source,
+            reference_source=reference_source,
+            **values,
+        )
+
     @classmethod
     def from_env(
         cls,
@@ -197,12 +281,13 @@ class AgentContext:
             ``gym.make_vec`` or a ``SyncVectorEnv``): the measurements are then made on its
             first env (every env of a vector env is the same rig) and the privileged channels
             return one row per env.
-        seed : int
+        seed : int or sequence of int
             Seed (>= 0) of the measurements: the weak calibration
             (``env.unwrapped.calibrate(seed=...)``) and the noise measurement at rest
             (``env.unwrapped.measure_noise(seed=...)``) each draw from their own stream derived
             from it (:func:`derived_seed`), so they neither touch the episode's streams nor
-            depend on each other.
+            depend on each other. A sequence, one seed per env of a batch of runs, gives the
+            measured values per env (:meth:`stack` of the contexts of the single runs).
         privileged : bool
             Bind the ground-truth channels to the live env: ``jacobian_source`` is
             ``env.unwrapped.true_jacobian`` and ``reference_source`` is
@@ -218,11 +303,22 @@ class AgentContext:
         The env's noise model, true Jacobian and true ``F`` are never read here; the
         measurements are the env's own methods, which play the user's calibration session.
         """
-        seed = check_seed("seed", seed, allow_none=False)
         calibration_poses = check_integer("calibration_poses", calibration_poses, low=8)
         noise_frames = check_integer("noise_frames", noise_frames, low=2)
         if not isinstance(privileged, (bool, np.bool_)):
             raise ValueError(f"privileged must be True or False, got {privileged!r}")
+        if np.ndim(seed) == 1:
+            seeds = [check_seed("seed", value, allow_none=False) for value in seed]
+            if not seeds:
+                raise ValueError("seed must be an integer >= 0 or a non-empty sequence of them, got []")
+            singles = [cls.from_env(env, value, False, calibration_poses, noise_frames) for value in seeds]
+            channels = {}
+            if privileged:
+                channels = {name: _batched_channel(env, name) for name in ("true_jacobian", "future_desired")}
+            return cls.stack(
+                singles, jacobian_source=channels.get("true_jacobian"), reference_source=channels.get("future_desired")
+            )
+        seed = check_seed("seed", seed, allow_none=False)
         envs = _sub_envs(env)
         unwrapped = (env if envs is None else envs[0]).unwrapped
         calibration = unwrapped.calibrate(n_poses=calibration_poses, seed=derived_seed(seed, CALIBRATION_STREAM))

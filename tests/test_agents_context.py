@@ -479,3 +479,93 @@ def test_dithering_helps_3last_track_under_noise():
         indices[spec] = index_0(recorder.log())
     # Measured on this episode: about 319 px without dithering, 83 px with it.
     assert indices["3LAST(dither=0.1)"] < 0.5 * indices["3LAST"]
+
+
+# --- the context of a batch of runs: measured values per env --------------------------------
+def test_the_context_of_a_batch_holds_each_seeds_measurements():
+    env = tracking_env(noise_std=0.5)
+    seeds = [4, 9, 2]
+    batch = agents.AgentContext.from_env(env, seed=seeds)
+    singles = [agents.AgentContext.from_env(env, seed=seed) for seed in seeds]
+    assert batch.n_envs == 3 and singles[0].n_envs is None and not batch.privileged
+    for row, single in enumerate(singles):
+        np.testing.assert_array_equal(batch.fundamental_matrix[row], single.fundamental_matrix)
+        assert batch.feature_noise_std[row] == single.feature_noise_std
+        assert batch.calibration_residual_px[row] == single.calibration_residual_px
+    assert len(set(batch.feature_noise_std.tolist())) == 3  # the seeds' measurements do differ
+    np.testing.assert_array_equal(batch.joint_step_limit, singles[0].joint_step_limit)
+    stacked = agents.AgentContext.stack(singles)
+    for name in ("fundamental_matrix", "calibration_residual_px", "feature_noise_std"):
+        np.testing.assert_array_equal(getattr(stacked, name), getattr(batch, name))
+    with pytest.raises(ValueError, match="writeable|read-only"):
+        batch.feature_noise_std[0] = 1.0
+
+
+def test_a_batch_context_is_validated_and_fits_only_its_batch():
+    with pytest.raises(ValueError, match="feature_noise_std\\[1\\]"):
+        agents.AgentContext(joint_step_limit=LIMIT, feature_noise_std=[0.2, -1.0])
+    with pytest.raises(ValueError, match="same number of envs"):
+        agents.AgentContext(joint_step_limit=LIMIT, feature_noise_std=[0.2, 0.3], calibration_residual_px=[0.1])
+    with pytest.raises(ValueError, match="fundamental_matrix"):
+        agents.AgentContext(joint_step_limit=LIMIT, fundamental_matrix=np.ones((2, 3, 2)))
+    env = tracking_env()
+    single = agents.AgentContext.from_env(env, seed=0)
+    with pytest.raises(ValueError, match="privileged"):
+        agents.AgentContext.stack([agents.AgentContext.from_env(env, seed=0, privileged=True), single])
+    other = dataclasses.replace(single, joint_step_limit=2 * LIMIT)
+    with pytest.raises(ValueError, match="same rig"):
+        agents.AgentContext.stack([single, other])
+    with pytest.raises(ValueError, match="every context"):
+        agents.AgentContext.stack([single, dataclasses.replace(single, feature_noise_std=None)])
+    # Measured values of 2 envs cannot drive a batch of 3 (nor a single env).
+    agent = agents.make("KALMAN", context=agents.AgentContext.from_env(env, seed=[0, 1]))
+    observation = {key: np.stack([value] * 3) for key, value in env.reset(seed=0)[0].items()}
+    with pytest.raises(ValueError, match="2 env\\(s\\) but it drives a batch of 3"):
+        agent.predict(observation)
+
+
+@pytest.mark.parametrize("name", ["KALMAN", "MCKF", "KALMAN-RG", "FUNDMAT"])
+def test_estimators_take_one_measured_value_per_env(name):
+    """Each env's estimate is the one a single estimator built with that env's value makes (to the bit)."""
+    rng = np.random.default_rng(5)
+    jacobians = rng.normal(size=(3, 20, 3))
+    fundamental = np.array([[0.0, -1e-6, 1e-3], [1e-6, 0.0, -2e-3], [-1e-3, 2e-3, 1.0]])
+    values = {
+        "feature_noise_std": np.array([0.1, 0.4, 0.9]),
+        "fundamental_matrix": fundamental + rng.normal(scale=1e-4, size=(3, 3, 3)),
+    }
+    parameter = "fundamental_matrix" if name == "FUNDMAT" else "feature_noise_std"
+    factory = registry._entry(name)
+    build = registry._entry(name).factory.estimator
+
+    def estimator(value):
+        return build(**{parameter: value, **factory.fixed})
+
+    batch, singles = estimator(values[parameter]), [estimator(value) for value in values[parameter]]
+    swapped = estimator(values[parameter][1])  # env 0's moves with env 1's value
+    # The exploration's moves (each joint alone) and the start they give, the same for every env.
+    moves = [
+        Move.between(np.zeros((3, 3)), np.zeros((3, 20)), np.tile(row, (3, 1)), jacobians @ row) for row in np.eye(3)
+    ]
+    start = jacobians + rng.normal(scale=0.1, size=jacobians.shape)
+    batch.initialize(start, moves)
+    for env, single in enumerate(singles):
+        single.initialize(start[env], [move.rows([env]) for move in moves])
+    swapped.initialize(start[0], [move.rows([0]) for move in moves])
+    joints = np.zeros((3, 3))
+    features = np.zeros((3, 20))
+    for _ in range(25):
+        step = rng.normal(scale=0.5, size=(3, 3))
+        after = features + np.einsum("erc,ec->er", jacobians, step) + rng.normal(scale=0.3, size=(3, 20))
+        after[1, 4] += 8.0 * (rng.random() < 0.2)  # an outlier now and then
+        move = Move.between(joints, features, joints + step, after)
+        batch.update(move)
+        for env, single in enumerate(singles):
+            single.update(move.rows([env]))
+        swapped.update(move.rows([0]))
+        joints, features = joints + step, after
+    for env, single in enumerate(singles):
+        np.testing.assert_array_equal(batch.J[env], single.J[0])
+    assert np.abs(batch.J[0] - swapped.J[0]).max() > 1e-6  # each env's own value is the one used
+    with pytest.raises(ValueError, match=parameter):
+        build(**{parameter: values[parameter][:, :1] if name == "FUNDMAT" else -values[parameter], **factory.fixed})

@@ -25,7 +25,7 @@ needs_batches = pytest.mark.skipif(
 
 
 def assert_same_records(batched: list[dict], single: list[dict]) -> None:
-    """Same records but for the timing columns; floats to 1e-9 (a batched agent sums in another order)."""
+    """Same records but for the timing columns, to the bit (a sweep's records do not depend on batching)."""
     assert len(batched) == len(single)
     for ours, theirs in zip(batched, single, strict=True):
         assert set(ours) == set(theirs)
@@ -33,8 +33,6 @@ def assert_same_records(batched: list[dict], single: list[dict]) -> None:
             a, b = ours[key], theirs[key]
             if isinstance(a, float) and math.isnan(a):
                 assert isinstance(b, float) and math.isnan(b), (key, ours, theirs)
-            elif isinstance(a, float):  # batched agents agree with single ones to 1e-9
-                assert a == pytest.approx(b, rel=1e-9, abs=1e-12), (key, ours, theirs)
             else:
                 assert a == b, (key, ours, theirs)
 
@@ -45,7 +43,7 @@ def test_compare_batched_gives_the_records_of_single_episodes(monkeypatch, tmp_p
         agents=("RLS", "ORACLE", "10LASTW", "FUNDMAT"), points=(3,), noise=("0.5",), seeds=4, trajectories=2
     )
     units = plan_units(config.tasks())
-    assert sorted(len(unit) for unit in units) == [1, 1, 1, 1, 4, 4, 4]  # FUNDMAT reads each seed's F
+    assert sorted(len(unit) for unit in units) == [4, 4, 4, 4]  # FUNDMAT too, with each seed's F
     monkeypatch.setattr(comparison, "BATCHED_SWEEPS", False)
     single = compare(config, jobs=1)
     monkeypatch.setattr(comparison, "BATCHED_SWEEPS", True)
@@ -55,7 +53,7 @@ def test_compare_batched_gives_the_records_of_single_episodes(monkeypatch, tmp_p
     task = next(task for task in config.tasks() if task.keep_path)
     _, expected = comparison.run_task(task)
     stored = comparison.ResultStore(out).load_path(task)
-    np.testing.assert_allclose(stored["joints"], expected["joints"], rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(stored["joints"], expected["joints"])
     np.testing.assert_array_equal(stored["references"], expected["references"])
 
 
@@ -152,3 +150,85 @@ def test_an_interrupted_batched_sweep_keeps_its_finished_batches(monkeypatch, tm
     monkeypatch.setattr(harness, "run_batched_episodes", original)
     compare(config, out=tmp_path, jobs=1, figures=False)
     assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 6
+
+
+class Recording:
+    """An agent's actions, step by step (one row per env), passed on unchanged."""
+
+    def __init__(self, agent):
+        self.agent, self.actions = agent, []
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        actions, state = self.agent.predict(observation, state, episode_start, deterministic)
+        self.actions.append(np.array(actions, dtype=float).reshape(-1, 3))
+        return actions, state
+
+    def jacobian_estimates(self):
+        return self.agent.jacobian_estimates()
+
+    def move_conditions(self):
+        return self.agent.move_conditions()
+
+
+@needs_batches
+@pytest.mark.parametrize("name", ["FUNDMAT", "FUNDMAT-HUBER", "KALMAN", "MCKF", "KALMAN-RG", "KALMAN-RGF"])
+def test_a_batch_of_seeds_with_their_own_measurements_gives_the_single_runs(name):
+    """Agents that read each seed's calibrated F or measured noise: per-env context values, batched."""
+    assert harness.supports_batch(name)
+    seeds = [11, 12, 13]
+    vector = harness.make_vector_env(len(seeds), 3, "0.5", n_trajectories=2)
+    agent = harness.make_agent(name, vector, seed=seeds)
+    context = agent.context
+    assert context.n_envs == len(seeds) and len(set(context.feature_noise_std.tolist())) == len(seeds)
+    batched_agent = Recording(agent)
+    batched = harness.run_batched_episodes(vector, batched_agent, seeds)
+    singles, single_actions = [], []
+    for seed in seeds:
+        env = harness.make_env(3, "0.5", n_trajectories=2)
+        single_agent = Recording(harness.make_agent(name, env, seed=seed))
+        singles.append(harness.run_episode(env, single_agent, seed))
+        single_actions.append(np.concatenate(single_agent.actions))
+    assert_same_records(batched, singles)
+    for row, actions in enumerate(single_actions):
+        theirs = np.array([step[row] for step in batched_agent.actions[: len(actions)]])
+        np.testing.assert_allclose(theirs, actions, rtol=0, atol=1e-9)
+    # Each env's own values are the ones used: the contexts of other seeds give other runs.
+    vector = harness.make_vector_env(len(seeds), 3, "0.5", n_trajectories=2)
+    other = harness.run_batched_episodes(vector, harness.make_agent(name, vector, seed=seeds[::-1]), seeds)
+    assert other[0]["index_2"] != batched[0]["index_2"]
+
+
+@needs_batches
+def test_the_jacobian_error_columns_are_those_of_the_truth_read_at_every_step():
+    """The harness computes the true Jacobians after the episode; the reference reads them step by step."""
+
+    class TruthEveryStep(Recording):
+        def __init__(self, agent, env):
+            super().__init__(agent)
+            self.env, self.errors = env, []
+
+        def predict(self, observation, state=None, episode_start=None, deterministic=True):
+            result = super().predict(observation, state, episode_start, deterministic)
+            (estimate,) = self.agent.jacobian_estimates()
+            if estimate is not None:
+                truth = self.env.unwrapped.true_jacobian()
+                self.errors.append(float(np.linalg.norm(estimate - truth) / np.linalg.norm(truth)))
+            return result
+
+    for name in ("RLS", "3LAST", "FUNDMAT"):
+        env = harness.make_env(4, "0.5", n_trajectories=3)
+        agent = TruthEveryStep(harness.make_agent(name, env, seed=2), env)
+        record = harness.run_episode(env, agent, 2)
+        assert len(agent.errors) > 50
+        assert record["jacobian_error_median"] == float(np.median(agent.errors))
+        assert record["jacobian_error_p95"] == float(np.percentile(agent.errors, 95))
+
+
+def test_true_jacobians_of_a_batch_of_poses_are_those_of_single_poses():
+    """``rig.jacobian_many`` row for row is ``rig.jacobian`` (to the bit), whatever the batch's size."""
+    for points in (2, 5):
+        rig = harness.make_env(points, "0").unwrapped.rig
+        poses = rig.stage.sample_positions(np.random.default_rng(points), 257)
+        singles = np.array([rig.jacobian(pose) for pose in poses])
+        for count in (1, 2, 7, 64, 257):
+            np.testing.assert_array_equal(rig.jacobian_many(poses[:count]), singles[:count])

@@ -224,11 +224,14 @@ class StereoRig:
 
         The quotient rule on ``G z(q)`` (:meth:`homogeneous_basis`) with the stage's
         ``dz/dq`` (:meth:`~vs_gym.stage.Stage.joint_terms_derivative`): the same kinematics
-        as the features, whatever the stage.
+        as the features, whatever the stage. Row ``k`` is bit-identical to ``jacobian(joint_positions[k])``
+        whatever ``K`` (a test checks it), so that a batch of poses gives the Jacobians of single
+        calls: the projective terms are one vector-matrix product per row (``numpy.vecmat``; a
+        matrix product of ``K`` rows sums in another order), as in :meth:`features_twice_many`.
         """
         joint_positions = np.asarray(joint_positions, dtype=float).reshape(-1, 3)
         m = self.n_features
-        homogeneous = self.stage.joint_terms(joint_positions) @ self._homogeneous_basis_t  # (K, 2m)
+        homogeneous = np.vecmat(self.stage.joint_terms(joint_positions), self._homogeneous_basis_t)  # (K, 2m)
         d_homogeneous = self.stage.joint_terms_derivative(joint_positions) @ self._homogeneous_basis_t  # (K, 3, 2m)
         numerators, depths = homogeneous[:, None, :m], homogeneous[:, None, m:]
         d_numerators, d_depths = d_homogeneous[..., :m], d_homogeneous[..., m:]

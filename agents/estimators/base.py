@@ -131,6 +131,10 @@ class JacobianEstimator(BatchState):
     J: np.ndarray | None = None
     #: Whether the estimator reads ground truth (ORACLE). Marked in every table.
     privileged: bool = False
+    #: Constructor parameters that take one value per env of the batch (a leading env axis),
+    #: such as KALMAN's measured noise or FUNDMAT's calibrated F: what the context of a batch
+    #: of seeds holds per env (``agents.AgentContext.from_env(vector_env, seed=[...])``).
+    per_env_parameters: tuple[str, ...] = ()
     state = ("J",)
 
     def __init_subclass__(cls, **kwargs):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.batch import check_env_count, per_env_value
 from agents.estimators.last_moves import LastMovesEstimator
 from agents.estimators.robust import DEFAULT_THRESHOLD, irls_solve, loss_cost, loss_weights
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
@@ -23,6 +24,14 @@ STARTS = ("linear", "previous")
 INITIAL_DAMPING = 1e-3
 #: IRLS iterations of the robust start (the LM iterations reweight as well).
 ROBUST_START_ITERATIONS = 3
+
+
+def _fundamental(name: str, value) -> np.ndarray:
+    """A weakly calibrated F: a finite non-zero 3 x 3 matrix."""
+    fundamental = np.asarray(value, dtype=float)
+    if fundamental.shape != (3, 3) or not np.isfinite(fundamental).all() or not fundamental.any():
+        raise ValueError(f"{name} must be a finite non-zero 3 x 3 matrix, got {value!r}")
+    return fundamental
 
 
 class FundamentalMatrixEstimator(LastMovesEstimator):
@@ -47,9 +56,10 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
 
     Parameters
     ----------
-    fundamental_matrix : array_like, shape (3, 3)
+    fundamental_matrix : array_like, shape (3, 3) or (N, 3, 3)
         The weakly calibrated ``F`` (``env.unwrapped.calibrate().fundamental_matrix``, never
-        the true one). Required.
+        the true one), or one per env of the batch (each run's own calibration; the batch's
+        size is then N). Required.
     epipolar_weight : float
         Weight (>= 0) of the epipolar residuals against the linear ones (px). 0 leaves the
         epipolar equations out: the estimate is then exactly 10+REL's. Default 3 (chosen
@@ -130,9 +140,7 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
                 "fundamental_matrix is required: pass the weakly calibrated F, "
                 "env.unwrapped.calibrate(seed=...).fundamental_matrix"
             )
-        fundamental = np.asarray(fundamental_matrix, dtype=float)
-        if fundamental.shape != (3, 3) or not np.isfinite(fundamental).all() or not fundamental.any():
-            raise ValueError(f"fundamental_matrix must be a finite non-zero 3 x 3 matrix, got {fundamental_matrix!r}")
+        fundamental = per_env_value("fundamental_matrix", fundamental_matrix, _fundamental, item_ndim=2)
         super().__init__(
             n_moves, "reliable", among_last, "none", feature_error, reliable_increment, min_distance, rcond
         )
@@ -146,6 +154,9 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
         self.start = check_choice("start", start, STARTS)
         self.warm_iterations = check_integer("warm_iterations", warm_iterations, 1)
         self.warm_damping = check_number("warm_damping", warm_damping, 0.0)
+
+    #: Constructor parameters that take one value per env (a leading env axis).
+    per_env_parameters = ("fundamental_matrix",)
 
     def solve(self, joint_steps, feature_steps, indices, envs):
         """10+REL's (or the robust) solutions refined by LM on the linear and epipolar residuals."""
@@ -179,8 +190,12 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
             rows, start = rows[usable], linear[usable]
         else:
             start = linear
+        fundamental = self.fundamental_matrix
+        if fundamental.ndim == 3:  # one F per env: those of the envs solved for
+            check_env_count("fundamental_matrix", fundamental, self.n_envs, item_ndim=2)
+            fundamental = fundamental[rows]
         problem = EpipolarProblem(
-            self.fundamental_matrix,
+            fundamental,
             joint_steps,
             feature_steps,
             self.history.gather("joint_steps", epipolar_indices, rows),
@@ -212,7 +227,8 @@ class EpipolarProblem:
 
     Parameters
     ----------
-    fundamental : ndarray (3, 3)
+    fundamental : ndarray (3, 3) or (B, 3, 3)
+        ``F``, the same for every env or one per env.
     joint_steps, feature_steps : ndarray (B, K, n), (B, K, m)
         The moves of eq. 2 (zero rows: padding).
     epipolar_joint_steps, epipolar_features : ndarray (B, E, n), (B, E, m)
@@ -251,10 +267,16 @@ class EpipolarProblem:
         camera1 = np.concatenate([before[..., :2], ones], axis=-1)  # [s'; 1]
         camera2 = np.concatenate([before[..., 2:], ones], axis=-1)  # [s''; 1]
         self.weight = float(weight)
-        self.block = fundamental[:2, :2]
+        # With one F per env (B, 3, 3), each env's F is broadcast over its moves or points (a
+        # leading axis of 1), so that every product is, matrix for matrix, a single env's.
+        per_env = np.ndim(fundamental) == 3
+        self.block = fundamental[:, None, :2, :2] if per_env else fundamental[:2, :2]  # F22: (B, 1, 2, 2) or (2, 2)
+        self.block_t = np.swapaxes(self.block, -1, -2)
+        to_image2 = np.swapaxes(fundamental[:, None, :2, :], -1, -2) if per_env else fundamental[:2, :].T
+        to_image1 = fundamental[:, None, :, :2] if per_env else fundamental[:, :2]
         # e = b^T F22 a + b . line2 + line1 . a, with a = J' dq, b = J'' dq.
-        self.line2 = camera1 @ fundamental[:2, :].T  # (B, E, P, 2): F [s'; 1], normal of the line in image 2
-        self.line1 = camera2 @ fundamental[:, :2]  # (B, E, P, 2): ([s''; 1]^T F)_{1:2}
+        self.line2 = camera1 @ to_image2  # (B, E, P, 2): F [s'; 1], normal of the line in image 2
+        self.line1 = camera2 @ to_image1  # (B, E, P, 2): ([s''; 1]^T F)_{1:2}
         scale = np.full(before.shape[:-1], float(weight))
         if distance:
             scale = scale / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
@@ -284,7 +306,7 @@ class EpipolarProblem:
         predicted = np.einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
         a, b = predicted[..., :2], predicted[..., 2:]
         line1, line2 = np.swapaxes(self.line1, 1, 2), np.swapaxes(self.line2, 1, 2)  # (B, P, E, 2)
-        block_a = a @ self.block.T  # F22 a
+        block_a = a @ self.block_t  # F22 a
         epipolar = np.einsum("bper,bper->bpe", b, block_a + line2) + np.einsum("bper,bper->bpe", line1, a)
         gradient = np.concatenate([b @ self.block + line1, block_a + line2], axis=-1)  # de/da, de/db
         return linear, self.scale * epipolar, self.scale[..., None] * gradient

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.batch import check_env_count, env_rows, per_env_value
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
 from vs_gym.validation import check_number
 
@@ -28,6 +29,11 @@ def _covariance(name: str, value, size: int) -> np.ndarray:
     return matrix
 
 
+def _noise_std(name: str, value) -> float:
+    """A feature noise level (px, >= 0)."""
+    return check_number(name, value, 0.0, unit="px")
+
+
 class KalmanEstimator(JacobianEstimator):
     """Kalman filter on the Jacobian's entries, eqs. 6-10.
 
@@ -45,11 +51,13 @@ class KalmanEstimator(JacobianEstimator):
 
     Parameters
     ----------
-    feature_noise_std : float
+    feature_noise_std : float or array_like (N,)
         sigma (px, >= 0), the std of the noise on each measured feature coordinate (detection
-        error and added noise together). :func:`agents.make` passes the level measured at rest,
-        ``AgentContext.feature_noise_std`` (``env.unwrapped.measure_noise``), never the env's
-        noise setting. Default 0.2 (the paper's detection error bound), when none was measured.
+        error and added noise together); one per env of the batch (the batch's size is then
+        N), or one for all. :func:`agents.make` passes the level measured at rest,
+        ``AgentContext.feature_noise_std`` (``env.unwrapped.measure_noise``, per env for the
+        context of a vector env built from one seed per env), never the env's noise setting.
+        Default 0.2 (the paper's detection error bound), when none was measured.
     measurement_noise : float, ndarray (m, m) or None
         R_upsilon (px^2). None (default) for ``2 sigma^2 I``: ``y`` is the difference of two
         noisy measurements (paper.md section 2).
@@ -75,7 +83,7 @@ class KalmanEstimator(JacobianEstimator):
         process_noise=DEFAULT_PROCESS_NOISE,
         initial_covariance=DEFAULT_INITIAL_COVARIANCE,
     ):
-        self.feature_noise_std = check_number("feature_noise_std", feature_noise_std, 0.0, unit="px")
+        self.feature_noise_std = per_env_value("feature_noise_std", feature_noise_std, _noise_std)
         self.measurement_noise = measurement_noise
         self.process_noise = process_noise
         self.initial_covariance = initial_covariance
@@ -87,6 +95,8 @@ class KalmanEstimator(JacobianEstimator):
         self.reset()
 
     state = ("J", "x", "P", "K")
+    #: Constructor parameters that take one value per env (a leading env axis).
+    per_env_parameters = ("feature_noise_std",)
 
     def resize(self, n_envs: int) -> None:
         """Forget every env's state; the noise covariances are built at the first initialisation."""
@@ -98,12 +108,22 @@ class KalmanEstimator(JacobianEstimator):
         count, m, n = jacobian.shape
         if self.R_eta is None:
             self.R_eta = _covariance("process_noise", self.process_noise, m * n)
-            noise = 2.0 * self.feature_noise_std**2 if self.measurement_noise is None else self.measurement_noise
-            self.R_upsilon = _covariance("measurement_noise", noise, m)
+            self.R_upsilon = self._measurement_covariance(m)
         initial = _covariance("initial_covariance", self.initial_covariance, m * n)
         self.put("J", envs, jacobian)
         self.put("x", envs, jacobian.reshape(count, m * n))
         self.put("P", envs, np.broadcast_to(initial, (count, m * n, m * n)))
+
+    def _measurement_covariance(self, m: int) -> np.ndarray:
+        """``R_upsilon`` (m, m), or (N, m, m) for per-env ``feature_noise_std``: ``2 sigma^2 I`` unless given."""
+        if self.measurement_noise is not None:
+            return _covariance("measurement_noise", self.measurement_noise, m)
+        sigma = self.feature_noise_std
+        if np.ndim(sigma) == 0:
+            return _covariance("measurement_noise", 2.0 * sigma**2, m)
+        check_env_count("feature_noise_std", sigma, self.n_envs)
+        # Each env's as a single env's (the same float operations): a batch gives the runs of its envs.
+        return np.stack([_covariance("measurement_noise", 2.0 * float(value) ** 2, m) for value in sigma])
 
     def update(self, move: Move, envs=None) -> np.ndarray:
         """One predict-update cycle for ``move`` in each env of ``envs`` (skipped where the move is tiny)."""
@@ -115,7 +135,9 @@ class KalmanEstimator(JacobianEstimator):
         count, m, n = jacobian.shape
         predicted = covariance + self.R_eta
         c_p = np.einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, m * n))  # C P-, (k, m, mn)
-        innovation_covariance = np.einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step) + self.R_upsilon
+        innovation_covariance = np.einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step) + env_rows(
+            self.R_upsilon, envs, 2
+        )
         gain = np.swapaxes(np.linalg.solve(innovation_covariance, c_p), 1, 2)  # P- C^T S^-1, using P- = P-^T
         innovation = move.feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
         new_state = state + np.einsum("eij,ej->ei", gain, innovation)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.batch import env_rows, per_env_value
 from agents.estimators.base import MIN_JOINT_STEP, Move
 from agents.estimators.kalman import (
     DEFAULT_FEATURE_NOISE_STD,
@@ -27,6 +28,18 @@ DEFAULT_TOLERANCE = 1e-6
 #: of 6.4 (its variance inflated 1e9 times, so that it hardly counts), keeping the inflated
 #: covariances finite and the innovation covariance invertible.
 MIN_WEIGHT = 1e-9
+
+
+def _positive_noise_std(name: str, value) -> float:
+    """A feature noise level (px, > 0): MCKF whitens the innovations by it."""
+    return check_number(name, value, 0.0, None, low_open=True, unit="px")
+
+
+def _whiten(residuals: np.ndarray, whitener: np.ndarray, per_env: bool) -> np.ndarray:
+    """``B_r^-1 r`` of each env's residual (k, m): one whitener (m, m) for all, or one per env (k, m, m)."""
+    if per_env:
+        return (whitener @ residuals[:, :, None])[:, :, 0]
+    return residuals @ whitener.T
 
 
 class MCKFEstimator(KalmanEstimator):
@@ -103,7 +116,7 @@ class MCKFEstimator(KalmanEstimator):
         self.max_iterations = check_integer("max_iterations", max_iterations, 1)
         self.tolerance = check_number("tolerance", tolerance, 0.0, None, low_open=True)
         if measurement_noise is None:
-            check_number("feature_noise_std", feature_noise_std, 0.0, None, low_open=True, unit="px")
+            per_env_value("feature_noise_std", feature_noise_std, _positive_noise_std)
         super().__init__(feature_noise_std, measurement_noise, process_noise, initial_covariance)
 
     state = ("J", "x", "P", "K", "weights", "iterations")
@@ -139,12 +152,15 @@ class MCKFEstimator(KalmanEstimator):
         state_factor, factorable = _cholesky_rows(
             np.where(factorable[:, None, None], predicted, np.eye(size)), factorable
         )
-        measurement_factor, whitener = self._measurement_factor, self._measurement_whitener
+        # B_r and B_r^-1 of each env (one for all, or one per env with per-env feature_noise_std).
+        measurement_factor = env_rows(self._measurement_factor, envs, 2)
+        whitener = env_rows(self._measurement_whitener, envs, 2)
+        per_env = whitener.ndim == 3
         feature_step = move.feature_step
         innovation = feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
         factorable &= np.isfinite(innovation).all(axis=1)  # a corrupted measurement: the env is left as it was
         innovation = np.where(factorable[:, None], innovation, 0.0)
-        whitened_innovation = innovation @ whitener.T
+        whitened_innovation = _whiten(innovation, whitener, per_env)
         state_weights = np.ones((count, size))
         estimate = prior
         running = factorable.copy()  # envs whose fixed point has not converged yet
@@ -160,10 +176,12 @@ class MCKFEstimator(KalmanEstimator):
                 state_residual = np.linalg.solve(state_factor, (prior - estimate)[:, :, None])[:, :, 0]
                 new_state_weights = self._kernel(state_residual)
                 residual = feature_step - np.einsum("erc,ec->er", estimate.reshape(count, m, n), joint_step)
-                measurement_residual = residual @ whitener.T
+                measurement_residual = _whiten(residual, whitener, per_env)
             new_measurement_weights = self._kernel(measurement_residual)
             inflated_state = (state_factor / new_state_weights[:, None, :]) @ np.swapaxes(state_factor, 1, 2)
-            inflated_measurement = (measurement_factor / new_measurement_weights[:, None, :]) @ measurement_factor.T
+            inflated_measurement = (measurement_factor / new_measurement_weights[:, None, :]) @ np.swapaxes(
+                measurement_factor, -1, -2
+            )
             c_p = np.einsum("ec,eacb->eab", joint_step, inflated_state.reshape(count, m, n, size))  # C P~
             innovation_covariance = np.einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step)
             new_gain = np.swapaxes(np.linalg.solve(innovation_covariance + inflated_measurement, c_p), 1, 2)
@@ -182,7 +200,9 @@ class MCKFEstimator(KalmanEstimator):
         # never formed: P- - K C P- - (K C P-)^T + K (C P- C^T + R_upsilon) K^T.
         c_predicted = np.einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, size))  # C P-
         gain_c_p = gain @ c_predicted
-        nominal = np.einsum("eabc,ec->eab", c_predicted.reshape(count, m, m, n), joint_step) + self.R_upsilon
+        nominal = np.einsum("eabc,ec->eab", c_predicted.reshape(count, m, m, n), joint_step) + env_rows(
+            self.R_upsilon, envs, 2
+        )
         new_covariance = predicted - gain_c_p - np.swapaxes(gain_c_p, 1, 2) + gain @ nominal @ np.swapaxes(gain, 1, 2)
         keep = ~factorable | ~(np.isfinite(estimate).all(axis=1) & np.isfinite(new_covariance).all(axis=(1, 2)))
         old_K = self.rows("K", envs) if self.K is not None else np.full_like(gain, np.nan)

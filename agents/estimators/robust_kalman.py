@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.batch import check_env_count, env_rows
 from agents.estimators.base import MIN_JOINT_STEP, Move
 from agents.estimators.kalman import (
     DEFAULT_FEATURE_NOISE_STD,
@@ -113,8 +114,14 @@ class RobustKalmanEstimator(KalmanEstimator):
         """Start from ``J_0`` with ``P_i = P_0 I`` for every row."""
         count, m, n = jacobian.shape
         self.R_eta = float(self.process_noise)
-        noise = 2.0 * self.feature_noise_std**2 if self.measurement_noise is None else self.measurement_noise
-        self.R_upsilon = float(noise)
+        sigma = self.feature_noise_std
+        if self.measurement_noise is not None:
+            self.R_upsilon = float(self.measurement_noise)
+        elif np.ndim(sigma) == 0:
+            self.R_upsilon = float(2.0 * sigma**2)
+        else:  # one variance per env (N,), each as a single env's
+            check_env_count("feature_noise_std", sigma, self.n_envs)
+            self.R_upsilon = np.array([float(2.0 * float(value) ** 2) for value in sigma])
         self.put("J", envs, jacobian)
         self.put("x", envs, jacobian.reshape(count, m * n))
         self.put("P", envs, np.broadcast_to(float(self.initial_covariance) * np.eye(n), (count, m, n, n)))
@@ -135,11 +142,12 @@ class RobustKalmanEstimator(KalmanEstimator):
         spread = (predicted @ joint_step[:, None, :, None])[..., 0]  # P_i dq, (k, m, n)
         prior_variance = (spread @ joint_step[:, :, None])[..., 0]  # dq^T P_i dq, (k, m)
         innovation = move.feature_step - (jacobian @ joint_step[:, :, None])[..., 0]
-        standardised = innovation / np.sqrt(prior_variance + self.R_upsilon)
+        measurement = self.R_upsilon if np.ndim(self.R_upsilon) == 0 else env_rows(self.R_upsilon, envs)[:, None]
+        standardised = innovation / np.sqrt(prior_variance + measurement)
         recent, scale = self._robust_scale(np.abs(standardised), self.rows("recent", envs))
         excess = np.abs(standardised) / (self.threshold * scale)
         weights = np.where(excess <= 1.0, 1.0, 1.0 / np.maximum(excess, 1.0) ** 2)
-        gain = spread / (prior_variance + self.R_upsilon / weights)[..., None]  # (k, m, n)
+        gain = spread / (prior_variance + measurement / weights)[..., None]  # (k, m, n)
         new_jacobian = jacobian + gain * innovation[..., None]
         new_covariance = predicted - gain[..., :, None] * spread[..., None, :]
         # A tiny move, or an update that is not finite, leaves the env as it was.

@@ -21,8 +21,9 @@ batched episode where the agent supports it (:func:`agents.experiments.harness.s
 the native vector env steps one env per seed and one batched agent acts on all of them. Each
 run still gets its own record, the one a single episode of its seed gives (a run that fails
 mid-episode stops there, with the same reason, while the others go on), and a partly finished
-cell reruns only its missing seeds. Saved policies, and estimators that read each seed's weak
-calibration or measured noise, run one episode per seed.
+cell reruns only its missing seeds. Estimators that read each seed's weak calibration or
+measured noise get them per env (the batch's context holds every seed's); saved policies run
+one episode per seed.
 
 Ray, for more than one machine (``backend="ray"``, ``vs-gym compare --backend ray``). The
 units of work (a batch of a cell's seeds, or one run) become Ray tasks of one CPU each; the
@@ -563,8 +564,8 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
         **config.env_options(),
     )
     try:
-        # One context for every seed: the agent reads only its seed-free fields (supports_batch).
-        agent = harness.make_agent(first.agent, env, law=config.law, seed=first.seed)
+        # Each env's measured values (weak calibration, noise at rest) are those of its own seed.
+        agent = harness.make_agent(first.agent, env, law=config.law, seed=seeds)
         kept = {index for index, task in enumerate(tasks) if task.keep_path}
         joints = {index: [] for index in kept}
         references = {index: [] for index in kept}

@@ -253,9 +253,10 @@ def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, **options
     law : str
         Control-law spec of classical agents (:func:`agents.laws.make_law`): ``"predictive"``
         (paper eq. 11), ``"proportional"``, ``"filtered(window=10)"``, ...
-    seed : int
+    seed : int or sequence of int
         Seed of the run; the context's weak calibration of ``F`` and noise measurement are drawn
-        from streams derived from it, so every agent of a run gets the same context.
+        from streams derived from it, so every agent of a run gets the same context. For a
+        vector env, one seed per env (the batch's context holds each run's measured values).
     **options
         Further agent options, passed to :func:`agents.make` unchanged.
 
@@ -372,8 +373,8 @@ def run_episode(
         episode_start = False
         estimate = _jacobian_in_use(agent)
         if estimate is not None:
-            truth = unwrapped.true_jacobian()  # at the pose the estimate was used at
-            tally.add_estimate(estimate, truth, _move_condition(agent))
+            # The truth at this pose is computed after the episode, from the poses (Tally.result).
+            tally.add_estimate(estimate, unwrapped.joints, _move_condition(agent))
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if not np.isfinite(action).all():
             tally.reasons.append(f"non-finite action at step {tally.steps + 1}")
@@ -393,15 +394,35 @@ class _Tally:
 
     def __init__(self):
         self.reasons: list[str] = []
-        self.jacobian_errors: list[float] = []
+        self.estimates: list[np.ndarray] = []
+        self.poses: list[np.ndarray] = []
         self.move_conditions: list[float] = []
         self.steps = self.runaway_steps = self.clipped_steps = 0
         self.feature_errors: list[float] = []
 
-    def add_estimate(self, estimate: np.ndarray, truth: np.ndarray, condition: float) -> None:
-        """The estimate used for a step against the true Jacobian at that pose, and its move condition."""
-        self.jacobian_errors.append(float(np.linalg.norm(estimate - truth) / np.linalg.norm(truth)))
+    def add_estimate(self, estimate: np.ndarray, joints: np.ndarray, condition: float) -> None:
+        """The estimate used for a step, the joints (mm, deg, deg) it was used at, and its move condition.
+
+        The true Jacobians at those poses are computed once, after the episode
+        (:meth:`jacobian_errors`): one batched call instead of one per step.
+        """
+        self.estimates.append(estimate)
+        self.poses.append(joints)
         self.move_conditions.append(condition)
+
+    def jacobian_errors(self, rig) -> list[float]:
+        """``||J_hat - J||_F / ||J||_F`` of every estimate, ``J`` the rig's true Jacobian at its pose.
+
+        ``rig.jacobian_many`` gives each row exactly ``rig.jacobian`` of that pose, and
+        ``np.vecdot`` of a flattened row is the ``dot`` that ``np.linalg.norm`` takes of it, so
+        the errors are bit for bit those of a per-step ``norm(estimate - truth) / norm(truth)``.
+        """
+        if not self.estimates:
+            return []
+        truths = rig.jacobian_many(np.array(self.poses)).reshape(len(self.poses), -1)
+        differences = np.array(self.estimates).reshape(len(self.poses), -1) - truths
+        errors = np.sqrt(np.vecdot(differences, differences)) / np.sqrt(np.vecdot(truths, truths))
+        return errors.tolist()
 
     def add_step(self, clipped, feature_error, termination_reason) -> None:
         """One env step: whether it was clipped, its mean centroid error (px), why the episode ended."""
@@ -428,7 +449,7 @@ class _Tally:
         completed = scores["tracking_steps"] == unwrapped.n_trajectories * unwrapped.points_per_trajectory
         return {
             **scores,
-            **jacobian_summary(self.jacobian_errors, self.move_conditions),
+            **jacobian_summary(self.jacobian_errors(unwrapped.rig), self.move_conditions),
             "completed": bool(completed),
             "failures": int(bool(reasons)),
             "failure_reason": "; ".join(reasons),
@@ -466,12 +487,13 @@ def batched_agents_available() -> bool:
 def supports_batch(spec: str, law: str = "predictive") -> bool:
     """Whether agent ``spec`` can run the seeds of a cell as one batched episode, with the records of single ones.
 
-    True for a classical agent of the registry whose estimator is filled from the context only
-    through fields that are the same for every seed (:data:`SEED_FREE_CONTEXT_FIELDS`: the step
-    limit, the feature count, the privileged channels), when the native vector env and batched
-    agents are installed. False for saved policies, for factories of unknown needs (a user's
-    plain function) and for estimators that read the seed's weak calibration or measured noise
-    (FUNDMAT, KALMAN, MCKF, ...): one batched agent has one context, and theirs differ by seed.
+    True for a classical agent of the registry whose estimator takes from the context only
+    fields that are the same for every seed (:data:`SEED_FREE_CONTEXT_FIELDS`: the step
+    limit, the feature count, the privileged channels) or fields it takes one per env
+    (``per_env_parameters`` of its class: KALMAN's measured noise, FUNDMAT's calibrated ``F``),
+    when the native vector env and batched agents are installed. The batch's context then
+    holds each seed's measured values (``AgentContext.from_env(vector_env, seed=seeds)``).
+    False for saved policies and for factories of unknown needs (a user's plain function).
     """
     if not (vector_env_available() and batched_agents_available()):
         return False
@@ -483,7 +505,8 @@ def supports_batch(spec: str, law: str = "predictive") -> bool:
     fields = getattr(factory, "from_context", None)
     if not isinstance(factory, registry.EstimatorFactory) or fields is None:
         return False
-    return set(fields.values()) <= SEED_FREE_CONTEXT_FIELDS
+    per_env = set(getattr(factory.estimator, "per_env_parameters", ()))
+    return all(field in SEED_FREE_CONTEXT_FIELDS or parameter in per_env for parameter, field in fields.items())
 
 
 def make_vector_env(
@@ -580,11 +603,11 @@ def run_batched_episodes(
         episode_start = np.zeros(count, dtype=bool)
         estimates = agent.jacobian_estimates()
         if any(estimates[index] is not None for index in np.flatnonzero(running)):
-            truths = env.true_jacobian()  # at the poses the estimates were used at
+            poses = env.joints  # where the estimates were used (the truths come after the episode)
             conditions = agent.move_conditions()
             for index in np.flatnonzero(running):
                 if estimates[index] is not None:
-                    tallies[index].add_estimate(np.asarray(estimates[index], float), truths[index], conditions[index])
+                    tallies[index].add_estimate(np.asarray(estimates[index], float), poses[index], conditions[index])
         actions = np.array(actions, dtype=np.float64).reshape(count, -1)
         for index in np.flatnonzero(running & ~np.isfinite(actions).all(axis=1)):
             tallies[index].reasons.append(f"non-finite action at step {tallies[index].steps + 1}")
