@@ -14,6 +14,11 @@ process: every time is also given as a multiple of it, which is comparable acros
 machine's load average is printed too: above the core count the machine is shared and every time
 is inflated.
 
+Each table is broken down into its parts: the runs (summed over the worker processes, and that
+sum divided by the jobs), the start-up of the worker processes (spawned, each importing the
+project), the reports written at the end (tables, JSON, figures), and the rest (the imbalance of
+the last units between the workers, storing the records, planning).
+
 Run: ``PYTHONPATH=. python benchmarks/compare_speed.py [--jobs 2] [--seeds 20] [--single]``.
 """
 
@@ -44,12 +49,37 @@ def reference_episode_s(trajectories: int) -> float:
     return best
 
 
-def timed_compare(config: CompareConfig, jobs: int) -> tuple[float, list[dict]]:
-    """Wall time (s) and records of ``compare(config)`` into a fresh directory."""
-    with tempfile.TemporaryDirectory() as out:
+def worker_start_up_s(jobs: int) -> float:
+    """Wall time (s) for ``jobs`` spawned worker processes to import the project and answer, as a comparison's pool."""
+    import concurrent.futures
+    import multiprocessing
+
+    started = time.perf_counter()
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        list(pool.map(comparison.plan_units, [[]] * jobs))
+    return time.perf_counter() - started
+
+
+def timed_compare(config: CompareConfig, jobs: int) -> tuple[float, float, list[dict]]:
+    """Wall time (s) of ``compare(config)`` into a fresh directory, of its reports (s), and its records."""
+    original, reports = comparison.write_reports, []
+
+    def timed_reports(*args, **kwargs):
         started = time.perf_counter()
-        records = compare(config, out=out, jobs=jobs, quiet=True, figures=True)
-        return time.perf_counter() - started, records
+        try:
+            return original(*args, **kwargs)
+        finally:
+            reports.append(time.perf_counter() - started)
+
+    comparison.write_reports = timed_reports
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            started = time.perf_counter()
+            records = compare(config, out=out, jobs=jobs, quiet=True, figures=True)
+            return time.perf_counter() - started, sum(reports), records
+    finally:
+        comparison.write_reports = original
 
 
 def load_text() -> str:
@@ -58,7 +88,16 @@ def load_text() -> str:
     return ", ".join(f"{value:.1f}" for value in os.getloadavg())
 
 
-def report(title: str, elapsed: float, records: list[dict], reference: float, goal: float, jobs: int) -> None:
+def report(
+    title: str,
+    elapsed: float,
+    records: list[dict],
+    reference: float,
+    goal: float,
+    jobs: int,
+    reports_s: float,
+    start_up_s: float,
+) -> None:
     verdict = "meets" if elapsed <= goal else "misses"
     print(
         f"{title}: {len(records)} runs in {elapsed:.1f} s wall ({elapsed / reference:.0f} reference episodes); "
@@ -71,8 +110,10 @@ def report(title: str, elapsed: float, records: list[dict], reference: float, go
         totals[1] += record["predict_time_s"]
         totals[2] += record["env_time_s"]
     summed = sum(totals[0] for totals in per_agent.values())
+    rest = elapsed - summed / jobs - start_up_s - reports_s
     print(
-        f"  runs summed over processes {summed:.1f} s; start-up, imbalance and reports ~{elapsed - summed / jobs:.1f} s"
+        f"  parts (s): runs {summed:.1f} summed over processes, {summed / jobs:.1f} per job; worker start-up "
+        f"~{start_up_s:.1f}; reports {reports_s:.1f}; the rest (imbalance, storing, planning) ~{rest:.1f}"
     )
     print(f"  {'agent':10s} {'batched':>7s} {'runs s':>8s} {'predict s':>10s} {'env s':>8s} {'x ref':>7s}")
     for agent, (wall, predict, env) in sorted(per_agent.items(), key=lambda item: -item[1][0]):
@@ -86,9 +127,11 @@ def main() -> None:
     parser.add_argument("--trajectories", type=int, default=50)
     parser.add_argument("--seeds", type=int, default=20, help="seeds of the second table (default 20)")
     parser.add_argument("--single", action="store_true", help="run every seed alone (no batched episodes)")
+    parser.add_argument("--default-only", action="store_true", help="time the default one-seed table only")
     args = parser.parse_args()
     comparison.BATCHED_SWEEPS = not args.single
     reference = reference_episode_s(args.trajectories)
+    start_up = worker_start_up_s(args.jobs)
     one_seed = CompareConfig(trajectories=args.trajectories)
     print(
         f"machine: {os.cpu_count()} cores, load average {load_text()} (1, 5, 15 min); jobs {args.jobs}; "
@@ -97,12 +140,17 @@ def main() -> None:
         f"{'yes' if harness.vector_env_available() else 'no'}, batched agents "
         f"{'yes' if harness.batched_agents_available() else 'no'})"
     )
-    print(f"reference: one 5-point ORACLE episode in-process {reference:.3f} s")
-    elapsed, records = timed_compare(one_seed, args.jobs)
-    report("default table (1 seed)", elapsed, records, reference, GOAL_ONE_SEED_S, args.jobs)
+    print(
+        f"reference: one 5-point ORACLE episode in-process {reference:.3f} s; "
+        f"{args.jobs} worker processes start in {start_up:.2f} s"
+    )
+    elapsed, reports, records = timed_compare(one_seed, args.jobs)
+    report("default table (1 seed)", elapsed, records, reference, GOAL_ONE_SEED_S, args.jobs, reports, start_up)
+    if args.default_only:
+        return
     many = CompareConfig(trajectories=args.trajectories, seeds=args.seeds)
-    elapsed, records = timed_compare(many, args.jobs)
-    report(f"--seeds {args.seeds}", elapsed, records, reference, GOAL_SEEDS_S, args.jobs)
+    elapsed, reports, records = timed_compare(many, args.jobs)
+    report(f"--seeds {args.seeds}", elapsed, records, reference, GOAL_SEEDS_S, args.jobs, reports, start_up)
 
 
 if __name__ == "__main__":

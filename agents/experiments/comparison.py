@@ -658,10 +658,11 @@ class ResultStore:
         self.csv = self.directory / RUNS_CSV
         self.rejected = self.directory / REJECTED_JSONL
         self.records = self._read()
-        self._keys = set()
+        #: The last record of each run identity (records of an older version, without one, are left out).
+        self._latest: dict[tuple, dict] = {}
         for record in self.records:
             with contextlib.suppress(KeyError, TypeError, ValueError):
-                self._keys.add(record_key(record))
+                self._latest[record_key(record)] = record
         self._rewrite_csv()
 
     def _read(self) -> list[dict]:
@@ -704,30 +705,40 @@ class ResultStore:
 
     def finished(self, task: Task) -> bool:
         """Whether the task's record is here (and its path file, if it keeps one)."""
-        if task.key not in self._keys:
+        if task.key not in self._latest:
             return False
         return not task.keep_path or (self.directory / PATHS_DIR / task.path_file).exists()
 
     def add(self, task: Task, record: dict, path: dict | None) -> None:
         """Store one finished run: its path file first, then its record (so a record implies its path)."""
-        if path is not None:
-            np.savez_compressed(self.directory / PATHS_DIR / task.path_file, **path)
+        self.add_many([(task, record, path)])
+
+    def add_many(self, finished) -> None:
+        """Store finished runs ``(task, record, path or None)`` (a unit's): path files first, then the records.
+
+        The records are appended to ``runs.jsonl`` as one write and synced once (a batch of a
+        cell's seeds finishes at once); a process killed meanwhile leaves whole lines and at
+        most one torn last line, which the next opening sets aside (its run is redone).
+        """
+        finished = list(finished)
+        for task, _, path in finished:
+            if path is not None:
+                np.savez_compressed(self.directory / PATHS_DIR / task.path_file, **path)
         with self.jsonl.open("a") as stream:
-            stream.write(to_strict_json(record) + "\n")
+            stream.write("".join(to_strict_json(record) + "\n" for _, record, _ in finished))
             stream.flush()
             os.fsync(stream.fileno())
         with self.csv.open("a", newline="") as stream:
-            csv.DictWriter(stream, fieldnames=CSV_COLUMNS, extrasaction="ignore").writerow(record)
-        self.records.append(record)
-        self._keys.add(record_key(record))
+            csv.DictWriter(stream, fieldnames=CSV_COLUMNS, extrasaction="ignore").writerows(
+                record for _, record, _ in finished
+            )
+        for _, record, _ in finished:
+            self.records.append(record)
+            self._latest[record_key(record)] = record
 
     def record(self, task: Task) -> dict:
         """The stored record of a task (the last one, if a run was stored twice)."""
-        for record in reversed(self.records):
-            with contextlib.suppress(KeyError, TypeError, ValueError):
-                if record_key(record) == task.key:
-                    return record
-        raise KeyError(task.key)
+        return self._latest[task.key]
 
     def load_path(self, task: Task) -> dict | None:
         """The stored joint-space path of a figure run, or None (also if it is another run's)."""
@@ -845,11 +856,13 @@ def compare(
     todo = [task for task in tasks if store is None or not store.finished(task)]
     progress = ProgressBar(len(todo), enabled=False if quiet else None)
 
-    def finish(task: Task, record: dict, path: dict | None) -> None:
+    def finish(unit: tuple[Task, ...], finished: list[tuple[dict, dict | None]]) -> None:
+        """Store the runs of a finished unit, (record, path) per task, and show them."""
         if store is not None:
-            store.add(task, record, path)
-        results[task.key] = record
-        progress.update(task.label)
+            store.add_many((task, record, path) for task, (record, path) in zip(unit, finished, strict=True))
+        for task, (record, _) in zip(unit, finished, strict=True):
+            results[task.key] = record
+            progress.update(task.label)
 
     units = plan_units(todo, batched=BATCHED_SWEEPS)
     try:
@@ -857,8 +870,7 @@ def compare(
             _run_ray(units, jobs, jobs_given, address, config.imports, finish)
         elif jobs == 1 or len(units) <= 1:
             for unit in units:
-                for task, result in zip(unit, run_unit(unit), strict=True):
-                    finish(task, *result)
+                finish(unit, run_unit(unit))
         else:
             _run_parallel(units, min(jobs, len(units)), config.imports, finish)
     finally:
@@ -949,8 +961,7 @@ def _run_parallel(units: list[tuple[Task, ...]], jobs: int, imports: tuple[str, 
                     "a worker process died (killed, out of memory, or a crash in compiled code); "
                     f"{unfinished} run(s) not finished; the finished runs are kept (with out=), rerun to continue"
                 ) from None
-            for task, finished in zip(futures[future], result, strict=True):
-                finish(task, *finished)
+            finish(futures[future], result)
     except BaseException:
         # Interrupted (or a run raised): stop at once, do not wait for the runs in flight.
         workers = list((getattr(executor, "_processes", None) or {}).values())
@@ -1017,8 +1028,7 @@ def _run_ray(units, jobs: int, jobs_given: bool, address: str | None, imports: t
                         f"a Ray worker failed ({type(error).__name__}: {error}); {unfinished} run(s) not finished; "
                         "the finished runs are kept (with out=), rerun to continue"
                     ) from None
-                for task, finished in zip(unit, results, strict=True):
-                    finish(task, *finished)
+                finish(unit, results)
     except BaseException:
         for reference in in_flight:
             with contextlib.suppress(Exception):

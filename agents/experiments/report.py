@@ -13,7 +13,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from agents.experiments.paper_table import ALGORITHMS
 from agents.experiments.paper_table import paper_value as _paper_value
@@ -113,6 +112,8 @@ def confidence_interval(values) -> tuple[float, float]:
     mean = float(values.mean())
     if values.size < 2:
         return mean, math.nan
+    from scipy import stats  # imported when needed: workers of a comparison never need it (start-up time)
+
     half_width = stats.t.ppf(0.975, values.size - 1) * values.std(ddof=1) / math.sqrt(values.size)
     return mean, float(half_width)
 
@@ -314,6 +315,8 @@ def rank_agreement(records: list[dict], index_name: str, points: int, noise) -> 
     ours, theirs = zip(*pairs, strict=True)
     if len(set(ours)) < 2 or len(set(theirs)) < 2:
         return math.nan
+    from scipy import stats
+
     return float(stats.spearmanr(ours, theirs).statistic)
 
 
