@@ -45,6 +45,9 @@ __all__ = ["AgentContext", "channel_rows", "derived_seed"]
 CALIBRATION_STREAM = 1
 #: Index of the noise measurement's stream derived from a context's seed.
 NOISE_MEASUREMENT_STREAM = 2
+#: The fields measured on the rig, which differ from seed to seed, and the rank of one env's
+#: value (a batch of runs holds one per env, with a leading env axis).
+MEASURED_FIELDS = {"fundamental_matrix": 2, "calibration_residual_px": 0, "feature_noise_std": 0}
 
 
 def derived_seed(seed: int, stream: int) -> int:
@@ -207,10 +210,10 @@ class AgentContext:
         return len(next(iter(values.values()))) if values else None
 
     def _per_env_values(self) -> dict:
-        ranks = {"fundamental_matrix": 2, "calibration_residual_px": 0, "feature_noise_std": 0}
+        """The measured values given one per env (a rank above a single env's)."""
         return {
             name: getattr(self, name)
-            for name, rank in ranks.items()
+            for name, rank in MEASURED_FIELDS.items()
             if getattr(self, name) is not None and np.ndim(getattr(self, name)) > rank
         }
 
@@ -248,7 +251,7 @@ class AgentContext:
                 "pass the batch's jacobian_source and reference_source"
             )
         values = {}
-        for name in ("fundamental_matrix", "calibration_residual_px", "feature_noise_std"):
+        for name in MEASURED_FIELDS:
             given = [getattr(context, name) for context in contexts]
             if all(value is None for value in given):
                 continue
