@@ -303,10 +303,8 @@ def test_rollback_restores_kalman_state_and_the_move_set(monkeypatch):
     for move in moves[:5]:
         kalman.update(move)
     saved = {name: getattr(kalman, name).copy() for name in ("J", "x", "P", "K")}
-    monkeypatch.setattr(np.linalg, "solve", lambda a, b: np.full(np.shape(b)[::-1], np.inf).T)
     with np.errstate(invalid="ignore"):
-        kalman.update(moves[5])
-    monkeypatch.undo()
+        kalman.update(poisoned(moves[5]))
     for name, value in saved.items():
         np.testing.assert_array_equal(getattr(kalman, name), value)
 

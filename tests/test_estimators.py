@@ -258,8 +258,8 @@ def test_kalman_matches_a_plain_matrix_kalman_filter_step_by_step():
         P = (np.eye(M * N) - K @ C) @ P_minus
         x = x + K @ (move.feature_step - C @ x)
         estimator.update(move)
-        np.testing.assert_allclose(estimator.K[0], K, atol=1e-10)
-        np.testing.assert_allclose(estimator.P[0], P, atol=1e-10)
+        np.testing.assert_allclose(estimator.gain_matrix()[0], K, atol=1e-10)
+        np.testing.assert_allclose(estimator.covariance_matrix()[0], P, atol=1e-10)
         np.testing.assert_allclose(estimator.x[0], x, atol=1e-9)
         np.testing.assert_allclose(estimator.J[0], x.reshape(M, N), atol=1e-9)
 

@@ -84,7 +84,7 @@ def test_mckf_one_iteration_reweights_the_innovations_like_a_kalman_filter_with_
         joseph = np.eye(M * N) - gain @ c
         covariance = joseph @ predicted @ joseph.T + gain @ (2 * sigma**2 * np.eye(M)) @ gain.T
         np.testing.assert_allclose(mckf.x[0], x, atol=1e-9)
-        np.testing.assert_allclose(mckf.P[0], covariance, atol=1e-9)
+        np.testing.assert_allclose(mckf.covariance_matrix()[0], covariance, atol=1e-9)
 
 
 # Over 300 draws of this stream (seeds 0-299: 5% of coordinates off by 10 px, 120 moves), the

@@ -28,6 +28,19 @@ def _covariance(name: str, value, size: int) -> np.ndarray:
     return matrix
 
 
+def block_diagonal(blocks: np.ndarray) -> np.ndarray:
+    """Per env, the block-diagonal matrix of the rows' blocks: (N, m, a, b) -> (N, m a, m b).
+
+    The row layout of ``P`` (blocks (n, n)) gives the full (mn, mn) covariance; the row layout of
+    ``K`` read as (N, m, n, 1) gives the full (mn, m) gain.
+    """
+    count, m, rows, columns = blocks.shape
+    full = np.zeros((count, m, rows, m, columns))
+    for row in range(m):
+        full[:, row, :, row, :] = blocks[:, row]
+    return full.reshape(count, m * rows, m * columns)
+
+
 class KalmanEstimator(JacobianEstimator):
     """Kalman filter on the Jacobian's entries, eqs. 6-10.
 
@@ -40,8 +53,36 @@ class KalmanEstimator(JacobianEstimator):
         P  = (I - K C) P-
         x  = x + K (y - C x)
 
-    Attributes ``x`` (mn,), ``P`` (mn x mn), ``K`` (mn x m) are visible after each update, as in
-    filterpy; ``J`` is ``x`` reshaped to m x n.
+    Two layouts of the same filter, chosen by the covariances given:
+
+    - **rows** (every covariance a number, the default): with ``R_eta = q I``, ``P_0 = p I`` and
+      ``R_upsilon = r I``, ``P`` stays ``blockdiag(P_1, ..., P_m)`` exactly, and the filter is
+      ``m`` independent filters of the ``n`` entries of one row ``J_i`` each, with the scalar
+      innovation variance ``dq^T P_i- dq + r``::
+
+          P_i- = P_i + q I,  K_i = P_i- dq / (dq^T P_i- dq + r)
+          J_i  = J_i + K_i (ds_i - J_i dq),  P_i = P_i- - K_i dq^T P_i-
+
+      about ``m^2`` times less work than the full layout. Subclasses weight the rows
+      (:meth:`_row_weights`, ``r / w_i`` in row ``i``): KALMAN-RG gates them on their innovations.
+    - **full** (a matrix ``process_noise``, ``initial_covariance`` or ``measurement_noise``):
+      ``P`` is (mn x mn) and the gain solves the (m x m) innovation system.
+
+    Attributes (filterpy style; leading axis the env of the batch)
+    ----------------------------------------------------------------
+    J : ndarray (N, m, n)
+        The estimate; ``x`` (N, mn) is its rows concatenated.
+    P : ndarray (N, m, n, n) rows layout, (N, mn, mn) full layout
+        Rows: ``P[e, i]`` is the covariance of row ``i`` of J (the off-diagonal blocks of the
+        full covariance are exactly zero). :meth:`covariance_matrix` gives (N, mn, mn) in both.
+    K : ndarray (N, m, n) rows layout, (N, mn, m) full layout
+        The last update's gain (NaN before the first): rows, ``K[e, i]`` is row ``i``'s gain
+        (column ``i`` of the full gain, whose other entries are zero); :meth:`gain_matrix`
+        gives (N, mn, m) in both.
+    R_eta, R_upsilon : ndarray (mn, mn) and (m, m)
+        The noise covariances, set at the first initialisation.
+    row_decoupled : bool
+        Whether the rows layout is used.
 
     Parameters
     ----------
@@ -61,11 +102,13 @@ class KalmanEstimator(JacobianEstimator):
 
     Notes
     -----
-    ``C_k`` is never formed: ``C P`` is ``P`` reshaped to (m, n, mn) contracted with ``dq``.
-    ``P`` is kept symmetric after each update. Moves shorter than
-    :data:`agents.estimators.base.MIN_JOINT_STEP` are skipped entirely (the random walk is
-    read as a change of J with motion, not with time). The gain uses ``solve`` on the
-    innovation covariance, which is positive definite as long as ``R_upsilon`` or ``P-`` is.
+    ``C_k`` is never formed: ``C P`` is ``P`` contracted with ``dq`` row by row. ``P`` is kept
+    symmetric after each update. Moves shorter than :data:`agents.estimators.base.MIN_JOINT_STEP`
+    are skipped entirely (the random walk is read as a change of J with motion, not with
+    time), and an env whose update is not finite (a corrupted measurement, a singular
+    innovation covariance) keeps its whole state (``J``, ``x``, ``P``, ``K``). The full layout's
+    gain uses ``solve`` on the innovation covariance, which is positive definite as long as
+    ``R_upsilon`` or ``P-`` is.
     """
 
     def __init__(
@@ -84,6 +127,9 @@ class KalmanEstimator(JacobianEstimator):
         for name in ("process_noise", "initial_covariance"):
             if np.ndim(getattr(self, name)) == 0:
                 check_number(name, getattr(self, name), 0.0)
+        self.row_decoupled = all(
+            np.ndim(value) == 0 for value in (measurement_noise, process_noise, initial_covariance)
+        )
         self.reset()
 
     state = ("J", "x", "P", "K")
@@ -98,20 +144,73 @@ class KalmanEstimator(JacobianEstimator):
         count, m, n = jacobian.shape
         if self.R_eta is None:
             self.R_eta = _covariance("process_noise", self.process_noise, m * n)
-            noise = 2.0 * self.feature_noise_std**2 if self.measurement_noise is None else self.measurement_noise
-            self.R_upsilon = _covariance("measurement_noise", noise, m)
-        initial = _covariance("initial_covariance", self.initial_covariance, m * n)
+            self.R_upsilon = _covariance("measurement_noise", self._measurement_variance(), m)
         self.put("J", envs, jacobian)
         self.put("x", envs, jacobian.reshape(count, m * n))
-        self.put("P", envs, np.broadcast_to(initial, (count, m * n, m * n)))
+        if self.row_decoupled:
+            initial = float(self.initial_covariance) * np.eye(n)
+            self.put("P", envs, np.broadcast_to(initial, (count, m, n, n)))
+        else:
+            initial = _covariance("initial_covariance", self.initial_covariance, m * n)
+            self.put("P", envs, np.broadcast_to(initial, (count, m * n, m * n)))
+
+    def _measurement_variance(self):
+        """``R_upsilon`` as given: a variance (px^2), by default ``2 sigma^2``, or a matrix."""
+        return 2.0 * self.feature_noise_std**2 if self.measurement_noise is None else self.measurement_noise
+
+    def covariance_matrix(self) -> np.ndarray:
+        """``P`` as the full (N, mn, mn) covariance of ``x``, in either layout."""
+        return block_diagonal(self.P) if self.P.ndim == 4 else self.P
+
+    def gain_matrix(self) -> np.ndarray:
+        """``K`` as the full (N, mn, m) gain, in either layout."""
+        return block_diagonal(self.K[..., None]) if self.P.ndim == 4 else self.K
 
     def update(self, move: Move, envs=None) -> np.ndarray:
         """One predict-update cycle for ``move`` in each env of ``envs`` (skipped where the move is tiny)."""
+        if self.row_decoupled:
+            self._update_rows(move, envs)
+        else:
+            self._update_full(move, envs)
+        return self.J
+
+    def _row_weights(self, innovation: np.ndarray, prior_variance: np.ndarray, envs):
+        """Per env and row, the weight ``w`` of the measurement (``R_upsilon / w``) and the state it sets.
+
+        ``innovation`` (k, m) are ``ds - J dq``, ``prior_variance`` (k, m) ``dq^T P_i- dq``.
+        Returns ``(weights (k, m) or None, {attribute: value})``: KALMAN weighs every row 1
+        (None) and keeps no more state; the values are put (per env, rolled back with the
+        rest) after the update.
+        """
+        return None, {}
+
+    def _update_rows(self, move: Move, envs) -> None:
+        """The rows layout's update: ``m`` scalar-innovation filters per env (class docstring)."""
+        jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
+        joint_step = move.joint_step
+        moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
+        if not moved.any():
+            return
+        count, m, n = jacobian.shape
+        measurement = float(self._measurement_variance())
+        predicted = covariance + float(self.process_noise) * np.eye(n)  # (k, m, n, n)
+        spread = np.einsum("erij,ej->eri", predicted, joint_step)  # P_i- dq, (k, m, n)
+        prior_variance = np.einsum("eri,ei->er", spread, joint_step)  # dq^T P_i- dq, (k, m)
+        innovation = move.feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
+        weights, weighted_state = self._row_weights(innovation, prior_variance, envs)
+        noise = measurement if weights is None else measurement / weights
+        gain = spread / (prior_variance + noise)[..., None]  # (k, m, n)
+        new_jacobian = jacobian + gain * innovation[..., None]
+        new_covariance = predicted - gain[..., :, None] * spread[..., None, :]
+        self._commit(envs, moved, new_jacobian.reshape(count, m * n), new_covariance, gain, weighted_state)
+
+    def _update_full(self, move: Move, envs) -> None:
+        """The full layout's update: (mn x mn) covariance, (m x m) innovation system."""
         jacobian, state, covariance = self.rows("J", envs), self.rows("x", envs), self.rows("P", envs)
         joint_step = move.joint_step
         moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
         if not moved.any():
-            return self.J
+            return
         count, m, n = jacobian.shape
         predicted = covariance + self.R_eta
         c_p = np.einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, m * n))  # C P-, (k, m, mn)
@@ -119,15 +218,36 @@ class KalmanEstimator(JacobianEstimator):
         gain = np.swapaxes(np.linalg.solve(innovation_covariance, c_p), 1, 2)  # P- C^T S^-1, using P- = P-^T
         innovation = move.feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
         new_state = state + np.einsum("eij,ej->ei", gain, innovation)
-        new_covariance = predicted - gain @ c_p
-        # A tiny move, or an update that is not finite (a singular S), leaves the env as it was.
-        keep = ~moved | ~(np.isfinite(new_state).all(axis=1) & np.isfinite(new_covariance).all(axis=(1, 2)))
-        self.put("x", envs, np.where(keep[:, None], state, new_state))
+        self._commit(envs, moved, new_state, predicted - gain @ c_p, gain)
+
+    def _commit(self, envs, updated, state, covariance, gain, extra=None) -> None:
+        """Put the new ``x`` (k, mn), ``P`` (symmetrised), ``K`` and ``extra`` state of the rows ``envs``.
+
+        Where ``updated`` (k,) is False (a tiny move) or the new state or covariance is not
+        finite (a corrupted measurement, a singular system), the env keeps all it had.
+        """
+        keep = ~updated | ~(
+            np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
+        )
+        count, m, n = len(state), *self.J.shape[1:]
+        self.put("x", envs, np.where(keep[:, None], self.rows("x", envs), state))
+        self.put("J", envs, self.rows("x", envs).reshape(count, m, n))
         self.put(
             "P",
             envs,
-            np.where(keep[:, None, None], covariance, 0.5 * (new_covariance + np.swapaxes(new_covariance, 1, 2))),
+            np.where(
+                _along(keep, covariance), self.rows("P", envs), 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
+            ),
         )
-        self.put("K", envs, np.where(keep[:, None, None], self.rows("K", envs) if self.K is not None else np.nan, gain))
-        self.put("J", envs, self.rows("x", envs).reshape(count, m, n))
-        return self.J
+        for name, value in {"K": gain, **(extra or {})}.items():
+            old = getattr(self, name)
+            if old is None:
+                old = np.full_like(value, np.nan) if value.dtype.kind == "f" else np.zeros_like(value)
+            else:
+                old = self.rows(name, envs)
+            self.put(name, envs, np.where(_along(keep, value), old, value))
+
+
+def _along(mask: np.ndarray, value: np.ndarray) -> np.ndarray:
+    """A per-env mask (k,) shaped to broadcast against ``value`` (k, ...)."""
+    return mask.reshape((-1,) + (1,) * (value.ndim - 1))

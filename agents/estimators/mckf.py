@@ -124,8 +124,88 @@ class MCKFEstimator(KalmanEstimator):
             self._measurement_whitener = np.linalg.inv(self._measurement_factor)  # B_r^-1, lower triangular
         self.put("iterations", envs, np.zeros(len(jacobian), int), fill=0)
 
-    def update(self, move: Move, envs=None) -> np.ndarray:
-        """One predict step and the fixed-point measurement update for ``move`` in each env of ``envs``."""
+    def _update_rows(self, move: Move, envs) -> None:
+        """The rows layout's fixed-point update: every matrix of the full one is block-diagonal.
+
+        With ``P- = blockdiag(P_i-)`` and ``R_upsilon = r I``: ``B_p = blockdiag(B_i)`` (the
+        Cholesky factor of each block), ``B_r = sqrt(r) I``, so ``e_x``, ``P~`` and ``K~`` split
+        into rows, ``K~_i = P~_i dq / (dq^T P~_i dq + r / w_y,i)``, and the Joseph form too. Only
+        the stopping rule couples the rows of an env: ``||x_{t+1} - x_t|| <= tolerance ||x_t||``
+        on the whole state, as in the full layout (Chen et al.'s), so that both give the same
+        iterates.
+        """
+        jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
+        joint_step = move.joint_step
+        count, m, n = jacobian.shape
+        moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
+        predicted = covariance + float(self.process_noise) * np.eye(n)  # (k, m, n, n)
+        # A tiny move, or a predicted covariance that is not positive definite, leaves the env as it was.
+        factorable = moved & np.isfinite(predicted).all(axis=(1, 2, 3))
+        if not factorable.any():
+            return
+        state_factor, factorable = _cholesky_rows(
+            np.where(factorable[:, None, None, None], predicted, np.eye(n)), factorable
+        )
+        measurement = float(self._measurement_variance())
+        root = np.sqrt(measurement)  # B_r = sqrt(r) I
+        feature_step = move.feature_step
+        innovation = feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
+        factorable &= np.isfinite(innovation).all(axis=1)  # a corrupted measurement: the env is left as it was
+        innovation = np.where(factorable[:, None], innovation, 0.0)
+        state_weights = np.ones((count, m, n))
+        estimate = jacobian
+        running = factorable.copy()  # envs whose fixed point has not converged yet
+        iterations = np.zeros(count, int)
+        gain = np.zeros((count, m, n))
+        measurement_weights = np.ones((count, m))
+        for iteration in range(1, self.max_iterations + 1):
+            # Residuals of the current estimate, whitened (the prior's is zero at the start).
+            if iteration == 1:
+                measurement_residual = innovation / root
+                new_state_weights = state_weights
+            else:
+                state_residual = np.linalg.solve(state_factor, (jacobian - estimate)[..., None])[..., 0]
+                new_state_weights = self._kernel(state_residual)
+                measurement_residual = (feature_step - np.einsum("erc,ec->er", estimate, joint_step)) / root
+            new_measurement_weights = self._kernel(measurement_residual)
+            inflated_state = (state_factor / new_state_weights[..., None, :]) @ np.swapaxes(state_factor, -1, -2)
+            spread = np.einsum("erij,ej->eri", inflated_state, joint_step)  # P~_i dq, (k, m, n)
+            prior_variance = np.einsum("eri,ei->er", spread, joint_step)
+            new_gain = spread / (prior_variance + measurement / new_measurement_weights)[..., None]
+            new_estimate = jacobian + new_gain * innovation[..., None]
+            change = np.linalg.norm((new_estimate - estimate).reshape(count, m * n), axis=1)
+            # Only the envs still iterating take the new iterate: each env stops at its own fixed point.
+            estimate = np.where(running[:, None, None], new_estimate, estimate)
+            gain = np.where(running[:, None, None], new_gain, gain)
+            state_weights = np.where(running[:, None, None], new_state_weights, state_weights)
+            measurement_weights = np.where(running[:, None], new_measurement_weights, measurement_weights)
+            iterations = np.where(running, iteration, iterations)
+            running &= ~(change <= self.tolerance * np.linalg.norm(estimate.reshape(count, m * n), axis=1))
+            if not running.any():
+                break
+        # Joseph form with the nominal r, per row (s_i = P_i- dq):
+        # P_i- - K_i s_i^T - s_i K_i^T + (dq^T s_i + r) K_i K_i^T.
+        spread = np.einsum("erij,ej->eri", predicted, joint_step)
+        nominal = np.einsum("eri,ei->er", spread, joint_step) + measurement
+        gain_spread = gain[..., :, None] * spread[..., None, :]
+        new_covariance = (
+            predicted
+            - gain_spread
+            - np.swapaxes(gain_spread, -1, -2)
+            + nominal[..., None, None] * gain[..., :, None] * gain[..., None, :]
+        )
+        weights = np.concatenate([state_weights.reshape(count, m * n), measurement_weights], axis=1)
+        self._commit(
+            envs,
+            factorable,
+            estimate.reshape(count, m * n),
+            new_covariance,
+            gain,
+            {"weights": weights, "iterations": iterations},
+        )
+
+    def _update_full(self, move: Move, envs) -> None:
+        """The full layout's fixed-point update: (mn x mn) covariances, (m x m) systems."""
         jacobian, prior, covariance = self.rows("J", envs), self.rows("x", envs), self.rows("P", envs)
         joint_step = move.joint_step
         count, m, n = jacobian.shape
@@ -135,7 +215,7 @@ class MCKFEstimator(KalmanEstimator):
         # A tiny move, or a predicted covariance that is not positive definite, leaves the env as it was.
         factorable = moved & np.isfinite(predicted).all(axis=(1, 2))
         if not factorable.any():
-            return self.J
+            return
         state_factor, factorable = _cholesky_rows(
             np.where(factorable[:, None, None], predicted, np.eye(size)), factorable
         )
@@ -184,18 +264,8 @@ class MCKFEstimator(KalmanEstimator):
         gain_c_p = gain @ c_predicted
         nominal = np.einsum("eabc,ec->eab", c_predicted.reshape(count, m, m, n), joint_step) + self.R_upsilon
         new_covariance = predicted - gain_c_p - np.swapaxes(gain_c_p, 1, 2) + gain @ nominal @ np.swapaxes(gain, 1, 2)
-        keep = ~factorable | ~(np.isfinite(estimate).all(axis=1) & np.isfinite(new_covariance).all(axis=(1, 2)))
-        old_K = self.rows("K", envs) if self.K is not None else np.full_like(gain, np.nan)
-        old_weights = self.rows("weights", envs) if self.weights is not None else np.full((count, size + m), np.nan)
-        new_covariance = 0.5 * (new_covariance + np.swapaxes(new_covariance, 1, 2))
-        self.put("x", envs, np.where(keep[:, None], prior, estimate))
-        self.put("P", envs, np.where(keep[:, None, None], covariance, new_covariance))
-        self.put("K", envs, np.where(keep[:, None, None], old_K, gain))
         weights = np.concatenate([state_weights, measurement_weights], axis=1)
-        self.put("weights", envs, np.where(keep[:, None], old_weights, weights))
-        self.put("iterations", envs, np.where(keep, self.rows("iterations", envs), iterations))
-        self.put("J", envs, self.rows("x", envs).reshape(count, m, n))
-        return self.J
+        self._commit(envs, factorable, estimate, new_covariance, gain, {"weights": weights, "iterations": iterations})
 
     def _kernel(self, whitened: np.ndarray) -> np.ndarray:
         """Gaussian kernel weights ``exp(-e^2 / (2 sigma^2))``, floored at :data:`MIN_WEIGHT`."""
@@ -203,11 +273,11 @@ class MCKFEstimator(KalmanEstimator):
 
 
 def _cholesky_rows(matrices: np.ndarray, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cholesky factors of a batch (k, d, d), and ``usable`` cleared where a matrix is not positive definite."""
+    """Cholesky factors of a batch (k, ..., d, d); ``usable`` (k,) cleared where an env's is not positive definite."""
     try:
         return np.linalg.cholesky(matrices), usable
     except np.linalg.LinAlgError:  # rare: find the culprits one by one
-        factors = np.broadcast_to(np.eye(matrices.shape[1]), matrices.shape).copy()
+        factors = np.broadcast_to(np.eye(matrices.shape[-1]), matrices.shape).copy()
         usable = usable.copy()
         for row in np.flatnonzero(usable):
             try:

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.estimators.base import MIN_JOINT_STEP, Move
+from agents.estimators.base import Move
 from agents.estimators.kalman import (
     DEFAULT_FEATURE_NOISE_STD,
     DEFAULT_INITIAL_COVARIANCE,
@@ -55,6 +55,10 @@ NORMAL_MEDIAN_MAGNITUDE = 0.6744897501960817
 class RobustKalmanEstimator(KalmanEstimator):
     """Row-decoupled Kalman filter on J's entries with innovation gating at a self-measured scale.
 
+    KALMAN's rows layout (:class:`agents.estimators.kalman.KalmanEstimator`, whose update it
+    runs): this class only sets each row's weight ``w_i`` (its measurement variance ``r / w_i``)
+    and keeps the scale's window.
+
     Parameters
     ----------
     threshold : float
@@ -77,8 +81,8 @@ class RobustKalmanEstimator(KalmanEstimator):
     ----------
     J, x
         Per env of the batch, the estimate (N, m, n) and its rows concatenated (N, mn).
-    P : ndarray (N, m, n, n)
-        One covariance per row of J.
+    P, K : ndarray (N, m, n, n) and (N, m, n)
+        One covariance and one gain per row of J (KALMAN's rows layout).
     weights : ndarray (N, m)
         The rows' weights in the last update.
     scale : ndarray (N, m)
@@ -110,51 +114,21 @@ class RobustKalmanEstimator(KalmanEstimator):
     state = ("J", "x", "P", "K", "weights", "scale", "recent")
 
     def _initialize(self, jacobian, moves: list[Move], envs) -> None:
-        """Start from ``J_0`` with ``P_i = P_0 I`` for every row."""
-        count, m, n = jacobian.shape
-        self.R_eta = float(self.process_noise)
-        noise = 2.0 * self.feature_noise_std**2 if self.measurement_noise is None else self.measurement_noise
-        self.R_upsilon = float(noise)
-        self.put("J", envs, jacobian)
-        self.put("x", envs, jacobian.reshape(count, m * n))
-        self.put("P", envs, np.broadcast_to(float(self.initial_covariance) * np.eye(n), (count, m, n, n)))
+        """Start as KALMAN's rows layout (``J_0``, ``P_i = P_0 I``), with the scale's window at its prior."""
+        super()._initialize(jacobian, moves, envs)
+        count, m = jacobian.shape[:2]
         # The window starts with `scale_prior` pseudo-moves at the filter's own spread (newest last).
         recent = np.full((count, self.scale_window, m), np.nan)
         recent[:, self.scale_window - self.scale_prior :] = NORMAL_MEDIAN_MAGNITUDE
         self.put("recent", envs, recent)
 
-    def update(self, move: Move, envs=None) -> np.ndarray:
-        """One predict-update cycle of every row of each env of ``envs``, each row weighted by its gated innovation."""
-        jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
-        joint_step = move.joint_step
-        moved = (joint_step * joint_step).sum(axis=1) >= MIN_JOINT_STEP**2
-        if not moved.any():
-            return self.J
-        count, m, n = jacobian.shape
-        predicted = covariance + self.R_eta * np.eye(n)  # (k, m, n, n)
-        spread = (predicted @ joint_step[:, None, :, None])[..., 0]  # P_i dq, (k, m, n)
-        prior_variance = (spread @ joint_step[:, :, None])[..., 0]  # dq^T P_i dq, (k, m)
-        innovation = move.feature_step - (jacobian @ joint_step[:, :, None])[..., 0]
-        standardised = innovation / np.sqrt(prior_variance + self.R_upsilon)
+    def _row_weights(self, innovation: np.ndarray, prior_variance: np.ndarray, envs):
+        """The gate: weight 1 within ``threshold`` robust scales of a standardised innovation, else ``(c / u)^2``."""
+        standardised = innovation / np.sqrt(prior_variance + float(self._measurement_variance()))
         recent, scale = self._robust_scale(np.abs(standardised), self.rows("recent", envs))
         excess = np.abs(standardised) / (self.threshold * scale)
         weights = np.where(excess <= 1.0, 1.0, 1.0 / np.maximum(excess, 1.0) ** 2)
-        gain = spread / (prior_variance + self.R_upsilon / weights)[..., None]  # (k, m, n)
-        new_jacobian = jacobian + gain * innovation[..., None]
-        new_covariance = predicted - gain[..., :, None] * spread[..., None, :]
-        # A tiny move, or an update that is not finite, leaves the env as it was.
-        keep = ~moved | ~(np.isfinite(new_jacobian).all(axis=(1, 2)) & np.isfinite(new_covariance).all(axis=(1, 2, 3)))
-        self.put("J", envs, np.where(keep[:, None, None], jacobian, new_jacobian))
-        self.put("x", envs, self.rows("J", envs).reshape(count, m * n))
-        self.put(
-            "P",
-            envs,
-            np.where(keep[:, None, None, None], covariance, 0.5 * (new_covariance + np.swapaxes(new_covariance, 2, 3))),
-        )
-        for name, value in (("K", gain), ("weights", weights), ("scale", scale), ("recent", recent)):
-            old = self.rows(name, envs) if getattr(self, name) is not None else np.full_like(value, np.nan)
-            self.put(name, envs, np.where(keep.reshape((-1,) + (1,) * (value.ndim - 1)), old, value))
-        return self.J
+        return weights, {"weights": weights, "scale": scale, "recent": recent}
 
     def _robust_scale(self, magnitudes: np.ndarray, recent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per env and row, 1.4826 x the median of its standardised innovations' magnitudes over the recent moves.
