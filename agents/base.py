@@ -318,7 +318,7 @@ class ServoAgent(Agent):
         if not batched:
             features, joints, desired = features[None], joints[None], desired[None]
         n_envs = len(features)
-        if self.n_envs != n_envs:
+        if self._estimator is None or self._estimator.n_envs != n_envs:
             self._start_batch(n_envs)
         if episode_start is not None:
             starts = np.asarray(episode_start, bool).reshape(-1)
@@ -332,22 +332,29 @@ class ServoAgent(Agent):
         """Feed each env's last move to its estimator (or exploration); returns the previous references."""
         estimator, has_previous = self._estimator, self._has_previous
         previous, self._previous = self._previous, (joints, features, desired)
-        self._has_previous = np.ones(len(joints), bool)
-        if not has_previous.any():
-            return desired
+        if previous is None or not has_previous.all():
+            # A first observation (of the batch, or of an episode) has no move to learn from.
+            self._has_previous = np.ones(len(joints), bool)
+            if not has_previous.any():
+                return desired
+        else:
+            has_previous = None  # every env has a previous observation: no masks
         previous_joints, previous_features, previous_desired = previous
-        move = Move.between(previous_joints, previous_features, joints, features)
+        move = Move(
+            joints - previous_joints, features - previous_features, previous_joints, joints, previous_features, features
+        )
         ready = estimator.ready
-        updating = has_previous & ready
+        updating = ready if has_previous is None else has_previous & ready
         if updating.all():
             estimator.update(move)  # rolls back an env's whole state itself if its result is not finite
         elif updating.any():
             rows = np.flatnonzero(updating)
             estimator.update(move.rows(rows), rows)
-        exploring = has_previous & ~ready
-        if exploring.any():
-            self._explore(move, exploring)
-        if has_previous.all():
+        if not ready.all():
+            exploring = ~ready if has_previous is None else has_previous & ~ready
+            if exploring.any():
+                self._explore(move, exploring)
+        if has_previous is None:
             return previous_desired
         return np.where(has_previous[:, None], previous_desired, desired)
 
@@ -358,7 +365,7 @@ class ServoAgent(Agent):
         if ready.all():
             jacobian = estimator.J.copy()
             self._last_jacobian = jacobian
-            actions = self.normalise(self._law.joint_step(jacobian, features, joints, desired, previous_desired))
+            actions = self._normalised(self._law.joint_step(jacobian, features, joints, desired, previous_desired))
             return self._dithered(actions, None) if self.dither > 0.0 else actions
         actions = np.zeros((len(joints), self.n_joints))
         if ready.any():
@@ -368,7 +375,7 @@ class ServoAgent(Agent):
             steps = self._law.joint_step(
                 jacobian[rows], features[rows], joints[rows], desired[rows], previous_desired[rows], rows
             )
-            actions[rows] = self.normalise(steps)
+            actions[rows] = self._normalised(steps)
             if self.dither > 0.0:
                 actions[rows] = self._dithered(actions[rows], rows)
             self._last_jacobian = jacobian
@@ -445,8 +452,15 @@ class ServoAgent(Agent):
             return np.zeros(self.n_joints)
         steps = np.asarray(joint_step, dtype=float)
         if steps.ndim == 1:
-            return self.normalise(steps[None])[0]
+            return self._normalised(steps[None])[0]
+        return self._normalised(steps)
+
+    def _normalised(self, steps: np.ndarray) -> np.ndarray:
+        """:meth:`normalise` of a batch of steps (k, n) (float arrays)."""
         actions = steps / self.joint_step_limit
-        actions = np.where(np.isfinite(actions).all(axis=1)[:, None], actions, 0.0)
+        if not np.isfinite(actions).all():
+            actions = np.where(np.isfinite(actions).all(axis=1)[:, None], actions, 0.0)
         largest = np.abs(actions).max(axis=1, keepdims=True)
+        if (largest <= 1.0).all():
+            return actions
         return np.where(largest > 1.0, actions / np.maximum(largest, 1.0), actions)

@@ -271,10 +271,38 @@ class MoveHistory(BatchState):
         envs : array_like of int, optional
             The envs (None: all).
         """
-        candidates = self.last(among_last, envs) if among_last is not None else self._all(envs)
+        if among_last is None:
+            return self._most_reliable_of_all(count, joints, envs)
+        candidates = self.last(among_last, envs)
         if candidates.shape[1] < count:  # always `count` columns: the same system shape in any batch
             missing = np.full((len(candidates), count - candidates.shape[1]), -1)
             candidates = np.concatenate([candidates, missing], axis=1)
         reliability = np.where(candidates >= 0, self.reliability(joints, candidates, envs), -np.inf)
         chosen = np.argsort(-reliability, axis=1, kind="stable")[:, :count]
         return np.take_along_axis(candidates, chosen, axis=1)
+
+    def _most_reliable_of_all(self, count: int, joints, envs) -> np.ndarray:
+        """:meth:`most_reliable` among every stored move: the reliabilities read from the buffer in place.
+
+        Every stored move is a candidate, so nothing is gathered: Factor1 and the mid points are
+        views of the buffer (the same values, and the same arithmetic, as :meth:`reliability`
+        of gathered moves), and a move's index is its column.
+        """
+        joints = np.asarray(joints, dtype=float)
+        if joints.ndim == 1:
+            joints = joints[None]
+        sizes = self.rows("sizes", envs)
+        length = len(self)
+        # -inf past an env's size and in the padding up to `count`: never chosen before a move.
+        reliability = np.full((len(sizes), max(length, count)), -np.inf)
+        if length:
+            stored = self._buffer[:, :length] if envs is None else self._buffer[envs, :length]
+            difference = joints[:, None, :] - stored[..., self._columns["midpoints"]]
+            distance = np.sqrt(np.einsum("eki,eki->ek", difference, difference))
+            values = stored[..., self._columns["factor1"]][..., 0] / np.maximum(distance, self.min_distance)
+            if (sizes == length).all():
+                reliability[:, :length] = values
+            else:
+                reliability[:, :length] = np.where(np.arange(length) < sizes[:, None], values, -np.inf)
+        chosen = np.argsort(-reliability, axis=1, kind="stable")[:, :count]
+        return np.where(chosen < sizes[:, None], chosen, -1)

@@ -85,6 +85,8 @@ def _with_rollback(update):
             self.restore(saved)
             raise
         updated = self.rows("J", envs)
+        if np.isfinite(updated).all():  # the common case: no per-env check
+            return self.J
         bad = ~np.isfinite(updated).all(axis=(1, 2))
         if bad.any():
             self.restore(saved, np.flatnonzero(bad) if envs is None else envs[bad])

@@ -163,28 +163,40 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
         if self.epipolar_weight == 0.0:
             return linear
         rows = np.arange(self.n_envs) if envs is None else envs
+        selected = getattr(self, "_selected", None)
         if self.epipolar_moves == "selected":
             epipolar_indices = indices
+            # The moves of eq. 2 are the moves of eq. 20: the ones `update` has just gathered.
+            if selected is not None and selected[0] is indices:
+                epipolar_features = self.history.field(selected[1], "features_before")
+            else:
+                epipolar_features = self.history.gather("features_before", indices, rows)
         else:
             epipolar_indices = self.history.rows("sizes", rows)[:, None] - 1
+            epipolar_features = self.history.gather("features_before", epipolar_indices, rows)
         usable = np.isfinite(linear).all(axis=(1, 2))  # an unusable start stays NaN (rolled back)
         if not usable.all():
             if not usable.any():
                 return linear
-            joint_steps, feature_steps, epipolar_indices = (
+            joint_steps, feature_steps, epipolar_indices, epipolar_features = (
                 joint_steps[usable],
                 feature_steps[usable],
                 epipolar_indices[usable],
+                epipolar_features[usable],
             )
             rows, start = rows[usable], linear[usable]
         else:
             start = linear
+        if self.epipolar_moves == "selected":
+            epipolar_joint_steps = joint_steps
+        else:
+            epipolar_joint_steps = self.history.gather("joint_steps", epipolar_indices, rows)
         problem = EpipolarProblem(
             self.fundamental_matrix,
             joint_steps,
             feature_steps,
-            self.history.gather("joint_steps", epipolar_indices, rows),
-            self.history.gather("features_before", epipolar_indices, rows),
+            epipolar_joint_steps,
+            epipolar_features,
             self.epipolar_weight,
             self.epipolar_residual == "distance",
             epipolar_valid=epipolar_indices >= 0,
@@ -194,7 +206,8 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
             refined = problem.levenberg_marquardt(start, self.warm_iterations, damping=self.warm_damping, robust=robust)
         else:
             refined = problem.levenberg_marquardt(start, self.max_iterations, robust=robust)
-        refined = np.where(np.isfinite(refined).all(axis=(1, 2))[:, None, None], refined, start)
+        if not np.isfinite(refined).all():
+            refined = np.where(np.isfinite(refined).all(axis=(1, 2))[:, None, None], refined, start)
         if usable.all():
             return refined
         linear = linear.copy()
@@ -245,22 +258,34 @@ class EpipolarProblem:
         self.joint_steps = joint_steps  # (B, K, n)
         # Feature rows grouped by point: (B, K, P, 4) with (u', v', u'', v'').
         self.feature_steps = self.by_point(feature_steps)
+        self._feature_steps_by_point = np.swapaxes(self.feature_steps, 1, 2)  # (B, P, K, 4)
         self.epipolar_joint_steps = epipolar_joint_steps  # (B, E, n)
+        # FUNDMAT writes eq. 20 for the moves of eq. 2 (``epipolar_moves="selected"``): the same
+        # arrays, so the predicted feature changes of both are one product.
+        self._shared_moves = epipolar_joint_steps is joint_steps or (
+            epipolar_joint_steps.shape == joint_steps.shape
+            and epipolar_joint_steps.strides == joint_steps.strides
+            and np.array_equal(epipolar_joint_steps, joint_steps)
+        )
         before = self.by_point(epipolar_features)  # (B, E, P, 4)
         ones = np.ones(before.shape[:-1] + (1,))
         camera1 = np.concatenate([before[..., :2], ones], axis=-1)  # [s'; 1]
         camera2 = np.concatenate([before[..., 2:], ones], axis=-1)  # [s''; 1]
         self.weight = float(weight)
         self.block = fundamental[:2, :2]
+        self._block_t = self.block.T
         # e = b^T F22 a + b . line2 + line1 . a, with a = J' dq, b = J'' dq.
         self.line2 = camera1 @ fundamental[:2, :].T  # (B, E, P, 2): F [s'; 1], normal of the line in image 2
         self.line1 = camera2 @ fundamental[:, :2]  # (B, E, P, 2): ([s''; 1]^T F)_{1:2}
-        scale = np.full(before.shape[:-1], float(weight))
+        self._line1_by_point, self._line2_by_point = np.swapaxes(self.line1, 1, 2), np.swapaxes(self.line2, 1, 2)
         if distance:
-            scale = scale / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
+            scale = float(weight) / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
+        else:
+            scale = np.full(before.shape[:-1], float(weight))
         if epipolar_valid is not None:
             scale = np.where(epipolar_valid[:, :, None], scale, 0.0)
         self.scale = np.swapaxes(scale, 1, 2)  # (B, P, E)
+        self._gradient_scale = self.scale[..., None]
         self.linear_normal = np.swapaxes(joint_steps, 1, 2) @ joint_steps  # (B, n, n): each of the 4 rows' block of H
 
     def by_point(self, rows: np.ndarray) -> np.ndarray:
@@ -280,14 +305,19 @@ class EpipolarProblem:
 
     def residuals(self, grouped: np.ndarray):
         """Linear (B, P, K, 4) and scaled epipolar (B, P, E) residuals, and the epipolar gradients (B, P, E, 4)."""
-        linear = np.swapaxes(self.feature_steps, 1, 2) - np.einsum("bprc,bkc->bpkr", grouped, self.joint_steps)
-        predicted = np.einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
+        products = np.einsum("bprc,bkc->bpkr", grouped, self.joint_steps)  # (B, P, K, 4): G dq of each move
+        linear = self._feature_steps_by_point - products
+        if self._shared_moves:
+            predicted = products
+        else:
+            predicted = np.einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
         a, b = predicted[..., :2], predicted[..., 2:]
-        line1, line2 = np.swapaxes(self.line1, 1, 2), np.swapaxes(self.line2, 1, 2)  # (B, P, E, 2)
-        block_a = a @ self.block.T  # F22 a
-        epipolar = np.einsum("bper,bper->bpe", b, block_a + line2) + np.einsum("bper,bper->bpe", line1, a)
-        gradient = np.concatenate([b @ self.block + line1, block_a + line2], axis=-1)  # de/da, de/db
-        return linear, self.scale * epipolar, self.scale[..., None] * gradient
+        line1, line2 = self._line1_by_point, self._line2_by_point  # (B, P, E, 2)
+        block_a = a @ self._block_t  # F22 a
+        de_db = block_a + line2
+        epipolar = np.einsum("bper,bper->bpe", b, de_db) + np.einsum("bper,bper->bpe", line1, a)
+        gradient = np.concatenate([b @ self.block + line1, de_db], axis=-1)  # de/da, de/db
+        return linear, self.scale * epipolar, self._gradient_scale * gradient
 
     def cost(self, grouped: np.ndarray) -> np.ndarray:
         """Half the sum of squared residuals, per env and point (B, P)."""
@@ -321,7 +351,6 @@ class EpipolarProblem:
         """
         n = self.n_joints
         size = 4 * n
-        diagonal_index = np.arange(size)
         grouped = self.jacobian_by_point(initial)
         envs, points = grouped.shape[:2]
         # The linear residuals' Gauss-Newton matrix is I_4 (x) dQ^T dQ for every point.
@@ -331,39 +360,48 @@ class EpipolarProblem:
         damping = np.full((envs, points), float(damping))
         done = np.zeros((envs, points), bool)  # points whose cost has stopped changing
         running = np.ones(envs, bool)  # envs with a point whose cost still changes
-        self.iterations = np.zeros(envs, int)
+        iterations = np.zeros(envs, int)
+        epipolar_steps = self.epipolar_joint_steps[:, None, :, None, :]
         for _ in range(max_iterations):
-            self.iterations = self.iterations + running
+            iterations += running
             # Rows of the residual Jacobian of the epipolar equations: c * outer(de/dG_row, dq).
-            rows = (gradient[..., :, None] * self.epipolar_joint_steps[:, None, :, None, :]).reshape(
-                envs, points, -1, size
-            )  # (B, P, E, 4n)
+            rows = (gradient[..., :, None] * epipolar_steps).reshape(envs, points, -1, size)  # (B, P, E, 4n)
             if robust is None:
-                normal = linear_normal + np.swapaxes(rows, 2, 3) @ rows
+                normal = np.swapaxes(rows, 2, 3) @ rows
+                normal += linear_normal
                 descent = np.einsum("bpkr,bkc->bprc", linear, self.joint_steps).reshape(envs, points, size)
-                descent = descent - np.einsum("bpei,bpe->bpi", rows, epipolar)
+                descent -= np.einsum("bpei,bpe->bpi", rows, epipolar)
             else:
                 normal, descent = self._weighted_normal(linear, epipolar, rows, robust)
-            diagonal = np.maximum(normal[..., diagonal_index, diagonal_index], 1e-12)
-            normal[..., diagonal_index, diagonal_index] += damping[..., None] * diagonal
+            diagonal = np.einsum("...ii->...i", normal)  # a view: Marquardt's damping is added in place
+            diagonal += damping[..., None] * np.maximum(diagonal, 1e-12)
             step = np.linalg.solve(normal, descent[..., None])[..., 0]
             trial = grouped + step.reshape(envs, points, 4, n)
             trial_linear, trial_epipolar, trial_gradient = self.residuals(trial)
             trial_cost = self._cost(trial_linear, trial_epipolar, robust)
-            better = (trial_cost < cost) & running[:, None]
-            grouped = np.where(better[..., None, None], trial, grouped)
-            linear = np.where(better[..., None, None], trial_linear, linear)
-            epipolar = np.where(better[..., None], trial_epipolar, epipolar)
-            gradient = np.where(better[..., None, None], trial_gradient, gradient)
-            done |= better & (cost - trial_cost <= tolerance * cost)
-            cost = np.where(better, trial_cost, cost)
-            # Bounded so that a point rejecting step after step cannot overflow it.
-            damping = np.where(
-                better, damping * 0.1, np.where(running[:, None], np.minimum(damping * 10.0, 1e16), damping)
-            )
+            better = trial_cost < cost
+            if not running.all():
+                better &= running[:, None]
+            if better.all():  # the common case: every point accepts its step
+                grouped, linear, epipolar, gradient = trial, trial_linear, trial_epipolar, trial_gradient
+                done |= cost - trial_cost <= tolerance * cost
+                cost = trial_cost
+                damping = damping * 0.1
+            else:
+                grouped = np.where(better[..., None, None], trial, grouped)
+                linear = np.where(better[..., None, None], trial_linear, linear)
+                epipolar = np.where(better[..., None], trial_epipolar, epipolar)
+                gradient = np.where(better[..., None, None], trial_gradient, gradient)
+                done |= better & (cost - trial_cost <= tolerance * cost)
+                cost = np.where(better, trial_cost, cost)
+                # Bounded so that a point rejecting step after step cannot overflow it.
+                damping = np.where(
+                    better, damping * 0.1, np.where(running[:, None], np.minimum(damping * 10.0, 1e16), damping)
+                )
             running &= ~done.all(axis=1)
             if not running.any():
                 break
+        self.iterations = iterations
         return self.jacobian_from_points(grouped)
 
     def _weighted_normal(self, linear, epipolar, rows, robust):

@@ -158,6 +158,7 @@ class LastMovesEstimator(JacobianEstimator):
         joints = move.joints_after
         indices = self.selected(joints, rows)
         moves = self.history.gather(None, indices, rows)
+        self._selected = (indices, moves)  # the moves of this solve, every field (FUNDMAT reads the features before)
         joint_steps = self.history.field(moves, "joint_steps")
         feature_steps = self.history.field(moves, "feature_steps")
         if self.weighting == "reliability":
