@@ -293,16 +293,55 @@ class MoveHistory(BatchState):
             joints = joints[None]
         sizes = self.rows("sizes", envs)
         length = len(self)
-        # -inf past an env's size and in the padding up to `count`: never chosen before a move.
-        reliability = np.full((len(sizes), max(length, count)), -np.inf)
-        if length:
-            stored = self._buffer[:, :length] if envs is None else self._buffer[envs, :length]
-            difference = joints[:, None, :] - stored[..., self._columns["midpoints"]]
-            distance = np.sqrt(np.einsum("eki,eki->ek", difference, difference))
-            values = stored[..., self._columns["factor1"]][..., 0] / np.maximum(distance, self.min_distance)
-            if (sizes == length).all():
-                reliability[:, :length] = values
-            else:
-                reliability[:, :length] = np.where(np.arange(length) < sizes[:, None], values, -np.inf)
-        chosen = np.argsort(-reliability, axis=1, kind="stable")[:, :count]
+        if length == 0:
+            return np.full((len(sizes), count), -1)
+        stored = self._buffer[:, :length] if envs is None else self._buffer[envs, :length]
+        difference = joints[:, None, :] - stored[..., self._columns["midpoints"]]
+        distance = np.sqrt(np.einsum("eki,eki->ek", difference, difference))
+        reliability = stored[..., self._columns["factor1"]][..., 0] / np.maximum(distance, self.min_distance)
+        if length < count or not (sizes == length).all():
+            # -inf past an env's size and in the padding up to `count`: never chosen before a move.
+            padded = np.full((len(sizes), max(length, count)), -np.inf)
+            padded[:, :length] = np.where(np.arange(length) < sizes[:, None], reliability, -np.inf)
+            reliability = padded
+        chosen = first_of_stable_sort(-reliability, count)
         return np.where(chosen < sizes[:, None], chosen, -1)
+
+
+def first_of_stable_sort(keys: np.ndarray, count: int) -> np.ndarray:
+    """``np.argsort(keys, axis=1, kind="stable")[:, :count]`` without sorting every key.
+
+    The ``count`` smallest keys of each row (ties in the order of their columns, as a stable
+    sort takes them), in sorted order, found by a partition around the ``count``-th smallest
+    key: linear in the number of keys, where the sort is not. Keys are finite or infinite,
+    never NaN (a NaN row falls back to the sort).
+
+    Parameters
+    ----------
+    keys : ndarray, shape (k, L)
+    count : int
+        How many columns to return, 1 <= count.
+
+    Returns
+    -------
+    ndarray, shape (k, min(count, L)) of int
+    """
+    rows, width = keys.shape
+    if width <= count or np.isnan(keys).any():
+        return np.argsort(keys, axis=1, kind="stable")[:, :count]
+    if rows == 1:  # one env: flat indices, no row bookkeeping
+        row = keys[0]
+        threshold = np.partition(row, count - 1)[count - 1]
+        candidates = np.flatnonzero(row <= threshold)
+        if len(candidates) > count:  # ties at the threshold: the first columns, as a stable sort takes them
+            values = row[candidates]
+            below = values < threshold
+            candidates = candidates[below | (np.cumsum(values == threshold) <= count - np.count_nonzero(below))]
+        return candidates[np.argsort(row[candidates], kind="stable")][None]
+    threshold = np.partition(keys, count - 1, axis=1)[:, count - 1 : count]
+    below = keys < threshold
+    ties = keys == threshold
+    wanted = below | (ties & (np.cumsum(ties, axis=1) <= count - np.count_nonzero(below, axis=1)[:, None]))
+    columns = np.nonzero(wanted)[1].reshape(rows, count)  # row-major: each row's columns in order
+    order = np.argsort(np.take_along_axis(keys, columns, axis=1), axis=1, kind="stable")
+    return np.take_along_axis(columns, order, axis=1)
