@@ -128,3 +128,20 @@ def test_context_of_a_sync_vector_env_reads_each_envs_ground_truth():
     np.testing.assert_array_equal(context.reference_source(1)[2], vector.envs[2].unwrapped.future_desired(1))
     with pytest.raises(ValueError, match="batch of 2"):
         agents.context.channel_rows(truths, 2, name="jacobian_source")
+
+
+def test_normalise_scales_each_step_as_a_whole_and_zeroes_unusable_ones():
+    """The batch normalisation against its definition row by row (within the limit, beyond it, not finite)."""
+    agent = agents.make("FIXED", joint_step_limit=[6.0, 3.0, 4.0])
+    limit = np.array([6.0, 3.0, 4.0])
+    steps = np.array([[1.0, -0.5, 2.0], [12.0, 1.0, -2.0], [np.nan, 0.0, 1.0], [0.0, -9.0, np.inf], [6.0, 3.0, -4.0]])
+    expected = []
+    for step in steps:
+        action = step / limit
+        if not np.isfinite(action).all():
+            action = np.zeros(3)
+        expected.append(action / max(np.abs(action).max(), 1.0))
+    np.testing.assert_array_equal(agent.normalise(steps), np.array(expected))
+    np.testing.assert_array_equal(agent.normalise(steps[1]), expected[1])
+    np.testing.assert_array_equal(agent.normalise(steps[:1]), np.array(expected[:1]))
+    np.testing.assert_array_equal(agent.normalise(None), np.zeros(3))

@@ -22,7 +22,7 @@ from agents.estimators import (
 )
 from agents.estimators.base import MIN_JOINT_STEP
 from agents.estimators.fundmat import EpipolarProblem
-from agents.history import MoveHistory
+from agents.history import MoveHistory, first_of_stable_sort
 from agents.linalg import safe_solve
 
 M, N = 20, 3  # five points, three joints
@@ -92,6 +92,44 @@ def test_reliability_factors_match_hand_computed_values():
     np.testing.assert_array_equal(history.most_reliable(5, current, among_last=2)[0], [2, 1, -1, -1, -1])
     np.testing.assert_array_equal(history.last(2)[0], [1, 2])
     np.testing.assert_array_equal(history.last(4)[0], [-1, 0, 1, 2])  # -1: fewer moves than asked for
+
+
+@pytest.mark.parametrize("rows", [1, 4])
+def test_first_of_stable_sort_is_the_head_of_a_stable_argsort(rows):
+    """The partition-based selection against numpy's stable sort, with ties, infinities and short rows."""
+    rng = np.random.default_rng(rows)
+    for trial in range(400):
+        width, count = int(rng.integers(1, 60)), int(rng.integers(1, 14))
+        if trial % 3:
+            keys = rng.integers(0, 4, size=(rows, width)).astype(float)  # many ties
+            keys[rng.random((rows, width)) < 0.2] = np.inf  # the padding of envs with fewer moves
+        else:
+            keys = -rng.random((rows, width))
+        expected = np.argsort(keys, axis=1, kind="stable")[:, :count]
+        np.testing.assert_array_equal(first_of_stable_sort(keys, count), expected)
+
+
+def test_most_reliable_of_all_moves_is_the_selection_over_gathered_moves():
+    """Reliabilities read from the buffer select what the general path (gather every move, sort) selects."""
+    rng = np.random.default_rng(5)
+    history = MoveHistory()
+    history.resize(3)
+    for step in range(40):
+        joints = rng.normal(0.0, 2.0, size=(3, N))
+        move = Move.between(joints, rng.normal(size=(3, M)), joints + rng.normal(size=(3, N)), rng.normal(size=(3, M)))
+        envs = np.array([0, 1, 2]) if step % 4 else np.array([0, 2])  # env 1 stores fewer moves
+        history.add(move.rows(envs), envs)
+        current = rng.normal(0.0, 2.0, size=(3, N))
+        for count in (3, 10, 50):
+            for envs in (None, np.array([1]), np.array([2, 0])):
+                rows = slice(None) if envs is None else envs
+                candidates = history._all(envs)
+                padding = max(count - candidates.shape[1], 0)
+                candidates = np.concatenate([candidates, np.full((len(candidates), padding), -1)], axis=1)
+                reliability = np.where(candidates >= 0, history.reliability(current[rows], candidates, envs), -np.inf)
+                order = np.argsort(-reliability, axis=1, kind="stable")[:, :count]
+                expected = np.take_along_axis(candidates, order, axis=1)
+                np.testing.assert_array_equal(history.most_reliable(count, current[rows], envs=envs), expected)
 
 
 def test_history_grows_beyond_its_initial_capacity():
@@ -392,6 +430,27 @@ def test_epipolar_problem_cost_gradient_matches_finite_differences(rig_and_moves
             2 * step
         )
         np.testing.assert_allclose(analytic[point, :, row, column], numeric, rtol=1e-6, atol=1e-9)
+
+
+def test_epipolar_problem_with_the_moves_of_eq_2_as_those_of_eq_20_matches_separate_arrays(rig_and_moves):
+    """The one-product path (eq. 20 on the moves of eq. 2, FUNDMAT's default) against separate copies."""
+    _, fundamental, moves, _ = rig_and_moves
+    dq = np.array([m.joint_step for m in moves[:10]])[None]
+    ds = np.array([m.feature_step for m in moves[:10]])[None]
+    before = np.array([m.features_before for m in moves[:10]])[None]
+    start = np.swapaxes(np.linalg.lstsq(dq[0], ds[0], rcond=None)[0], 0, 1)[None] + 0.05
+    shared = EpipolarProblem(fundamental, dq, ds, dq, before, 3.0, True)
+    separate = EpipolarProblem(fundamental, dq, ds, np.asfortranarray(dq), before, 3.0, True)
+    assert shared._shared_moves and not separate._shared_moves
+    for one, other in zip(
+        shared.residuals(shared.jacobian_by_point(start)),
+        separate.residuals(separate.jacobian_by_point(start)),
+        strict=True,
+    ):
+        np.testing.assert_allclose(one, other, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        shared.levenberg_marquardt(start, 4), separate.levenberg_marquardt(start, 4), rtol=1e-12, atol=1e-12
+    )
 
 
 def test_fundmat_requires_a_fundamental_matrix():

@@ -39,6 +39,9 @@ class BroydenEstimator(JacobianEstimator):
         squared_norm = (move.joint_step * move.joint_step).sum(axis=1)
         moved = squared_norm >= MIN_JOINT_STEP**2
         residual = move.feature_step[:, :, None] - jacobian @ joint_step  # (k, m, 1)
-        scale = np.where(moved, self.alpha, 0.0) / np.where(moved, squared_norm, 1.0)
+        if moved.all():  # the common case: no env skips the move
+            scale = self.alpha / squared_norm
+        else:
+            scale = np.where(moved, self.alpha, 0.0) / np.where(moved, squared_norm, 1.0)
         self.put("J", envs, jacobian + (scale[:, None, None] * residual) * joint_step.transpose(0, 2, 1))
         return self.J

@@ -122,6 +122,12 @@ class KalmanEstimator(JacobianEstimator):
         new_covariance = predicted - gain @ c_p
         # A tiny move, or an update that is not finite (a singular S), leaves the env as it was.
         keep = ~moved | ~(np.isfinite(new_state).all(axis=1) & np.isfinite(new_covariance).all(axis=(1, 2)))
+        if not keep.any():  # the common case: every env takes its update
+            self.put("x", envs, new_state)
+            self.put("P", envs, 0.5 * (new_covariance + np.swapaxes(new_covariance, 1, 2)))
+            self.put("K", envs, gain)
+            self.put("J", envs, new_state.reshape(count, m, n))
+            return self.J
         self.put("x", envs, np.where(keep[:, None], state, new_state))
         self.put(
             "P",

@@ -78,7 +78,9 @@ class RLSEstimator(JacobianEstimator):
         jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
         joint_step = move.joint_step
         moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
-        joint_step = np.where(moved[:, None], joint_step, 0.0)  # a zero step changes neither J nor P
+        every = moved.all()
+        if not every:
+            joint_step = np.where(moved[:, None], joint_step, 0.0)  # a zero step changes neither J nor P
         gain = np.einsum("eij,ej->ei", covariance, joint_step)
         denominator = self.forgetting_factor + np.einsum("ei,ei->e", joint_step, gain)
         residual = move.feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
@@ -88,6 +90,10 @@ class RLSEstimator(JacobianEstimator):
             covariance - gain[:, :, None] * (gain * denominator[:, None])[:, None, :]
         ) / self.forgetting_factor
         new_covariance = self._bounded(0.5 * (new_covariance + np.swapaxes(new_covariance, 1, 2)))
+        if every:  # the common case: no env skips the move
+            self.put("J", envs, new_jacobian)
+            self.put("P", envs, new_covariance)
+            return self.J
         self.put("J", envs, np.where(moved[:, None, None], new_jacobian, jacobian))
         self.put("P", envs, np.where(moved[:, None, None], new_covariance, covariance))
         return self.J
