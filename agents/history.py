@@ -182,18 +182,29 @@ class MoveHistory(BatchState):
             ],
             axis=1,
         )
-        targets = np.arange(self.n_envs) if envs is None else envs
-        if not stored.all():
-            targets, row = targets[stored], row[stored]
-        slots = self.sizes[targets]
+        every = envs is None and stored.all()  # the common case: each env of the batch stores its move
+        if every:
+            targets, slots = None, self.sizes
+        else:
+            targets = np.arange(self.n_envs) if envs is None else envs
+            if not stored.all():
+                targets, row = targets[stored], row[stored]
+            slots = self.sizes[targets]
         if self._buffer is None:
             self._allocate(joint_step.shape[1], feature_step.shape[1], 64)
         elif slots.max() >= self._buffer.shape[1]:
             self._allocate(joint_step.shape[1], feature_step.shape[1], 2 * self._buffer.shape[1])
-        self._buffer[targets, slots] = row
-        sizes = self.sizes.copy()  # a new array: a snapshot of the sizes stays exact
-        sizes[targets] += 1
-        self.sizes = sizes
+        if not every:
+            self._buffer[targets, slots] = row
+            sizes = self.sizes.copy()  # a new array: a snapshot of the sizes stays exact
+            sizes[targets] += 1
+            self.sizes = sizes
+        elif self.n_envs == 1:
+            self._buffer[0, slots[0]] = row[0]
+            self.sizes = slots + 1  # a new array: a snapshot of the sizes stays exact
+        else:
+            self._buffer[np.arange(self.n_envs), slots] = row
+            self.sizes = slots + 1
         return stored
 
     def _allocate(self, n: int, m: int, capacity: int) -> None:
@@ -271,8 +282,9 @@ class MoveHistory(BatchState):
         envs : array_like of int, optional
             The envs (None: all).
         """
-        if among_last is None:
-            return self._most_reliable_of_all(count, joints, envs)
+        sizes = self.rows("sizes", envs)
+        if among_last is None or len(sizes) == 1:
+            return self._most_reliable_in_buffer(count, joints, among_last, sizes, envs)
         candidates = self.last(among_last, envs)
         if candidates.shape[1] < count:  # always `count` columns: the same system shape in any batch
             missing = np.full((len(candidates), count - candidates.shape[1]), -1)
@@ -281,31 +293,37 @@ class MoveHistory(BatchState):
         chosen = np.argsort(-reliability, axis=1, kind="stable")[:, :count]
         return np.take_along_axis(candidates, chosen, axis=1)
 
-    def _most_reliable_of_all(self, count: int, joints, envs) -> np.ndarray:
-        """:meth:`most_reliable` among every stored move: the reliabilities read from the buffer in place.
+    def _most_reliable_in_buffer(self, count: int, joints, among_last, sizes, envs) -> np.ndarray:
+        """:meth:`most_reliable` with the reliabilities read from the buffer in place.
 
-        Every stored move is a candidate, so nothing is gathered: Factor1 and the mid points are
-        views of the buffer (the same values, and the same arithmetic, as :meth:`reliability`
-        of gathered moves), and a move's index is its column.
+        The candidates are a block of consecutive columns of the buffer: every stored move
+        (``among_last`` None, any batch), or one env's ``among_last`` most recent moves. So
+        nothing is gathered: Factor1 and the mid points are views of the buffer (the same
+        values, and the same arithmetic, as :meth:`reliability` of gathered moves), and a
+        move's index is its column.
         """
         joints = np.asarray(joints, dtype=float)
         if joints.ndim == 1:
             joints = joints[None]
-        sizes = self.rows("sizes", envs)
-        length = len(self)
-        if length == 0:
+        if among_last is None:
+            start, stop = 0, len(self)
+        else:  # one env
+            stop = int(sizes[0])
+            start = max(stop - among_last, 0)
+        if stop == start:
             return np.full((len(sizes), count), -1)
-        stored = self._buffer[:, :length] if envs is None else self._buffer[envs, :length]
+        stored = self._buffer[:, start:stop] if envs is None else self._buffer[envs, start:stop]
         difference = joints[:, None, :] - stored[..., self._columns["midpoints"]]
         distance = np.sqrt(np.einsum("eki,eki->ek", difference, difference))
         reliability = stored[..., self._columns["factor1"]][..., 0] / np.maximum(distance, self.min_distance)
-        if length < count or not (sizes == length).all():
+        length = stop - start
+        if length < count or not (sizes == stop).all():
             # -inf past an env's size and in the padding up to `count`: never chosen before a move.
             padded = np.full((len(sizes), max(length, count)), -np.inf)
             padded[:, :length] = np.where(np.arange(length) < sizes[:, None], reliability, -np.inf)
             reliability = padded
         chosen = first_of_stable_sort(-reliability, count)
-        return np.where(chosen < sizes[:, None], chosen, -1)
+        return np.where(chosen < (sizes - start)[:, None], chosen + start, -1)
 
 
 def first_of_stable_sort(keys: np.ndarray, count: int) -> np.ndarray:

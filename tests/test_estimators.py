@@ -109,27 +109,31 @@ def test_first_of_stable_sort_is_the_head_of_a_stable_argsort(rows):
         np.testing.assert_array_equal(first_of_stable_sort(keys, count), expected)
 
 
-def test_most_reliable_of_all_moves_is_the_selection_over_gathered_moves():
-    """Reliabilities read from the buffer select what the general path (gather every move, sort) selects."""
+def test_most_reliable_read_from_the_buffer_is_the_selection_over_gathered_moves():
+    """Reliabilities read from the buffer select what the general path (gather the candidates, sort) selects."""
     rng = np.random.default_rng(5)
-    history = MoveHistory()
+    history, single = MoveHistory(), MoveHistory()  # three envs; a single env (env 0's moves)
     history.resize(3)
     for step in range(40):
         joints = rng.normal(0.0, 2.0, size=(3, N))
         move = Move.between(joints, rng.normal(size=(3, M)), joints + rng.normal(size=(3, N)), rng.normal(size=(3, M)))
         envs = np.array([0, 1, 2]) if step % 4 else np.array([0, 2])  # env 1 stores fewer moves
         history.add(move.rows(envs), envs)
+        single.add(move.rows(np.array([0])))
         current = rng.normal(0.0, 2.0, size=(3, N))
-        for count in (3, 10, 50):
-            for envs in (None, np.array([1]), np.array([2, 0])):
+        for count, among_last in ((3, None), (10, None), (50, None), (3, 10), (10, 12)):
+            for envs in (None, np.array([1]), np.array([2, 0]), np.array([0])):
                 rows = slice(None) if envs is None else envs
-                candidates = history._all(envs)
+                candidates = history._all(envs) if among_last is None else history.last(among_last, envs)
                 padding = max(count - candidates.shape[1], 0)
                 candidates = np.concatenate([candidates, np.full((len(candidates), padding), -1)], axis=1)
                 reliability = np.where(candidates >= 0, history.reliability(current[rows], candidates, envs), -np.inf)
                 order = np.argsort(-reliability, axis=1, kind="stable")[:, :count]
                 expected = np.take_along_axis(candidates, order, axis=1)
-                np.testing.assert_array_equal(history.most_reliable(count, current[rows], envs=envs), expected)
+                selected = history.most_reliable(count, current[rows], among_last, envs=envs)
+                np.testing.assert_array_equal(selected, expected)
+                if envs is not None and list(envs) == [0]:
+                    np.testing.assert_array_equal(single.most_reliable(count, current[:1], among_last), expected)
 
 
 def test_history_grows_beyond_its_initial_capacity():
