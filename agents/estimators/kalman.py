@@ -230,22 +230,19 @@ class KalmanEstimator(JacobianEstimator):
             np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
         )
         count, m, n = len(state), *self.J.shape[1:]
-        self.put("x", envs, np.where(keep[:, None], self.rows("x", envs), state))
-        self.put("J", envs, self.rows("x", envs).reshape(count, m, n))
-        self.put(
-            "P",
-            envs,
-            np.where(
-                _along(keep, covariance), self.rows("P", envs), 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
-            ),
-        )
-        for name, value in {"K": gain, **(extra or {})}.items():
-            old = getattr(self, name)
-            if old is None:
-                old = np.full_like(value, np.nan) if value.dtype.kind == "f" else np.zeros_like(value)
-            else:
-                old = self.rows(name, envs)
-            self.put(name, envs, np.where(_along(keep, value), old, value))
+        covariance = 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
+        values = {"x": state, "P": covariance, "K": gain, **(extra or {})}
+        if keep.any():  # else (the common case) every env takes its update as it is
+            for name, value in values.items():
+                old = getattr(self, name)
+                if old is None:
+                    old = np.full_like(value, np.nan) if value.dtype.kind == "f" else np.zeros_like(value)
+                else:
+                    old = self.rows(name, envs)
+                values[name] = np.where(_along(keep, value), old, value)
+        for name, value in values.items():
+            self.put(name, envs, value)
+        self.put("J", envs, values["x"].reshape(count, m, n))
 
 
 def _along(mask: np.ndarray, value: np.ndarray) -> np.ndarray:

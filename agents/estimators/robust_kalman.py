@@ -142,12 +142,12 @@ class RobustKalmanEstimator(KalmanEstimator):
         Floored at 1e-3. Returns the new window and the scales (k, m).
         """
         # A corrupted (non-finite) innovation is rolled back anyway; 0 keeps the median quiet meanwhile.
-        magnitudes = np.nan_to_num(magnitudes, nan=0.0, posinf=0.0)
+        magnitudes = np.where(np.isfinite(magnitudes), magnitudes, 0.0)
         recent = np.concatenate([recent[:, 1:], magnitudes[:, None]], axis=1)
         # The median of each env's filled slots (the NaN ones sort last), as np.median takes it:
         # the middle value, or the mean of the two middle values.
         ordered = np.sort(recent, axis=1)
         filled = np.count_nonzero(~np.isnan(recent[:, :, 0]), axis=1)  # the same for every row of an env
-        low = np.take_along_axis(ordered, ((filled - 1) // 2)[:, None, None], axis=1)[:, 0]
-        high = np.take_along_axis(ordered, (filled // 2)[:, None, None], axis=1)[:, 0]
+        envs = np.arange(len(recent))
+        low, high = ordered[envs, (filled - 1) // 2], ordered[envs, filled // 2]  # (k, m)
         return recent, np.maximum(MAD_TO_STD * (0.5 * (low + high)), 1e-3)
