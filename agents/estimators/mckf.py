@@ -73,7 +73,10 @@ class MCKFEstimator(KalmanEstimator):
     Attributes
     ----------
     x, P, K, J
-        As for KALMAN (``K`` is the last iteration's ``K~``).
+        As for KALMAN, in its two layouts: with every covariance a number (the default) ``P``
+        is (N, m, n, n) and ``K`` (N, m, n), one block per row of J (every matrix of the update
+        is then block-diagonal and it runs row by row, see ``_update_rows``); with a matrix,
+        (N, mn, mn) and (N, mn, m). ``K`` is the last iteration's ``K~``.
     weights : ndarray (N, mn + m)
         Per env, the kernel weights of the last update's last iteration (state entries, then
         feature rows).
@@ -152,6 +155,9 @@ class MCKFEstimator(KalmanEstimator):
         innovation = feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
         factorable &= np.isfinite(innovation).all(axis=1)  # a corrupted measurement: the env is left as it was
         innovation = np.where(factorable[:, None], innovation, 0.0)
+        # P~_i dq = B_i W_i^-1 B_i^T dq and dq^T P~_i dq = sum_j (B_i^T dq)_j^2 / w_ij: with
+        # u_i = B_i^T dq, fixed over the iterations, P~_i is never formed.
+        projected = np.einsum("erji,ej->eri", state_factor, joint_step)  # u_i, (k, m, n)
         state_weights = np.ones((count, m, n))
         estimate = jacobian
         running = factorable.copy()  # envs whose fixed point has not converged yet
@@ -164,23 +170,26 @@ class MCKFEstimator(KalmanEstimator):
                 measurement_residual = innovation / root
                 new_state_weights = state_weights
             else:
-                state_residual = np.linalg.solve(state_factor, (jacobian - estimate)[..., None])[..., 0]
-                new_state_weights = self._kernel(state_residual)
+                new_state_weights = self._kernel(_forward_substitution(state_factor, jacobian - estimate))
                 measurement_residual = (feature_step - np.einsum("erc,ec->er", estimate, joint_step)) / root
             new_measurement_weights = self._kernel(measurement_residual)
-            inflated_state = (state_factor / new_state_weights[..., None, :]) @ np.swapaxes(state_factor, -1, -2)
-            spread = np.einsum("erij,ej->eri", inflated_state, joint_step)  # P~_i dq, (k, m, n)
-            prior_variance = np.einsum("eri,ei->er", spread, joint_step)
+            weighted = projected / new_state_weights
+            spread = np.einsum("erij,erj->eri", state_factor, weighted)  # P~_i dq, (k, m, n)
+            prior_variance = np.einsum("eri,eri->er", projected, weighted)  # dq^T P~_i dq
             new_gain = spread / (prior_variance + measurement / new_measurement_weights)[..., None]
             new_estimate = jacobian + new_gain * innovation[..., None]
-            change = np.linalg.norm((new_estimate - estimate).reshape(count, m * n), axis=1)
+            change = _norms(new_estimate - estimate)
             # Only the envs still iterating take the new iterate: each env stops at its own fixed point.
-            estimate = np.where(running[:, None, None], new_estimate, estimate)
-            gain = np.where(running[:, None, None], new_gain, gain)
-            state_weights = np.where(running[:, None, None], new_state_weights, state_weights)
-            measurement_weights = np.where(running[:, None], new_measurement_weights, measurement_weights)
-            iterations = np.where(running, iteration, iterations)
-            running &= ~(change <= self.tolerance * np.linalg.norm(estimate.reshape(count, m * n), axis=1))
+            if running.all():
+                estimate, gain, state_weights = new_estimate, new_gain, new_state_weights
+                measurement_weights, iterations = new_measurement_weights, np.full(count, iteration)
+            else:
+                estimate = np.where(running[:, None, None], new_estimate, estimate)
+                gain = np.where(running[:, None, None], new_gain, gain)
+                state_weights = np.where(running[:, None, None], new_state_weights, state_weights)
+                measurement_weights = np.where(running[:, None], new_measurement_weights, measurement_weights)
+                iterations = np.where(running, iteration, iterations)
+            running &= ~(change <= self.tolerance * _norms(estimate))
             if not running.any():
                 break
         # Joseph form with the nominal r, per row (s_i = P_i- dq):
@@ -270,6 +279,24 @@ class MCKFEstimator(KalmanEstimator):
     def _kernel(self, whitened: np.ndarray) -> np.ndarray:
         """Gaussian kernel weights ``exp(-e^2 / (2 sigma^2))``, floored at :data:`MIN_WEIGHT`."""
         return np.maximum(np.exp(-0.5 * (whitened / self.kernel_width) ** 2), MIN_WEIGHT)
+
+
+def _norms(values: np.ndarray) -> np.ndarray:
+    """Per env, the Euclidean norm of all of ``values`` (k, ...), as ``np.linalg.norm`` of the rows takes it."""
+    return np.sqrt(np.add.reduce((values * values).reshape(len(values), -1), axis=1))
+
+
+def _forward_substitution(lower: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """``lower^-1 right`` for stacked lower-triangular ``lower`` (..., n, n) and ``right`` (..., n).
+
+    Column by column (n steps, each over the whole stack): ``np.linalg.solve`` on a stack of
+    small matrices costs about a millisecond per call for 64 envs x 20 rows.
+    """
+    solution = np.empty_like(right)
+    for index in range(right.shape[-1]):
+        known = np.einsum("...j,...j->...", lower[..., index, :index], solution[..., :index])
+        solution[..., index] = (right[..., index] - known) / lower[..., index, index]
+    return solution
 
 
 def _cholesky_rows(matrices: np.ndarray, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
