@@ -137,3 +137,28 @@ def test_render_shows_the_first_env_and_bad_actions_change_nothing():
             envs.step(bad)
     np.testing.assert_array_equal(envs.unwrapped.joints, before)
     assert envs.observation_space["features"].shape == (2, 20) and envs.action_space.shape == (2, 3)
+
+
+@pytest.mark.parametrize("n_points", [2, 3, 5])
+def test_batched_projection_and_reward_have_the_single_env_bits(n_points):
+    """The vector env's batched pieces against the single env's, bit for bit, for batches of 1 to many."""
+    from vs_gym.envs.stereo_servo_env import feature_error, feature_errors
+    from vs_gym.rig import StereoRig
+    from vs_gym.target import DotTarget
+
+    rig = StereoRig(target=DotTarget(n_points=n_points))
+    rng = np.random.default_rng(n_points)
+    for size in (1, 2, 3, 17, 256):
+        poses = rig.stage.sample_positions(rng, size, margin=-0.2)  # beyond the ranges too
+        projected = rig.features_at_each(poses)
+        single = np.array([rig.features_at(*pose) for pose in poses.tolist()])
+        np.testing.assert_array_equal(projected.view(np.int64), single.view(np.int64))
+        desired = projected + rng.normal(0.0, 3.0, projected.shape)
+        errors = feature_errors(desired, projected, 1.0 / (2 * n_points))
+        expected = [feature_error(d, f, 1.0 / (2 * n_points)) for d, f in zip(desired, projected, strict=True)]
+        np.testing.assert_array_equal(errors, expected)
+
+
+def test_a_batch_of_one_env_matches_the_single_env():
+    assert_vector_matches_single(TRACKING, n_envs=1, noise_std=0.5)
+    assert_vector_matches_single(POSITIONING, n_envs=1, n_steps=14, max_episode_steps=5, tolerance=400.0)

@@ -179,20 +179,19 @@ class StereoRig:
         half = len(homogeneous) // 2
         return homogeneous[:half] / homogeneous[half:]
 
-    def features_twice_many(self, joint_positions) -> np.ndarray:
-        """:meth:`features_twice_at` at each row of ``joint_positions`` (K, 3), shape ``(K, 2 m)`` (px).
+    def features_at_each(self, joint_positions, out: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`features_at` of each row of ``joint_positions`` (K, 3), bit for bit, shape ``(K, m)`` (px).
 
-        Row ``k`` is bit-identical to ``features_twice_at(*joint_positions[k])`` (the vector
-        env's step relies on it, and a test checks it): the joint terms come from the same
-        formula (:meth:`~vs_gym.stage.Stage._terms`; numpy's array ``cos``/``sin`` give
-        ``math``'s values on the platforms tested), and the product is one matrix-vector
-        product per row (``numpy.vecmat``, the kernel of a 1-D ``dot``), not a matrix product,
-        whose summation order differs.
+        The vector env's step relies on the bits (a test checks them): the joint terms come
+        from the same formula (:meth:`~vs_gym.stage.Stage._terms`; numpy's array
+        ``cos``/``sin`` give ``math``'s values on the platforms tested), and the product is
+        one matrix-vector product per row (``numpy.vecmat``, the kernel of a 1-D ``dot``), not
+        a matrix product, whose summation order differs (:meth:`features_many` is that
+        faster product, whose last bits differ). ``out`` (K, m), optional, receives the result.
         """
-        terms = self.stage.joint_terms(joint_positions)
-        homogeneous = np.vecmat(terms, self._homogeneous_basis_twice_t)
-        half = homogeneous.shape[1] // 2
-        return homogeneous[:, :half] / homogeneous[:, half:]
+        homogeneous = np.vecmat(self.stage.joint_terms(joint_positions), self._homogeneous_basis_t)
+        m = self.n_features
+        return np.divide(homogeneous[:, :m], homogeneous[:, m:], out=out)
 
     def features_many(self, joint_positions) -> np.ndarray:
         """Noise-free features at every row of ``joint_positions`` (K, 3), shape ``(K, m)`` (px)."""

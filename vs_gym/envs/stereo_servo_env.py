@@ -63,14 +63,26 @@ def feature_error(desired: np.ndarray, features: np.ndarray, inverse_dot_count: 
 
 
 def feature_errors(desired: np.ndarray, features: np.ndarray, inverse_dot_count: float) -> np.ndarray:
-    """:func:`feature_error` of each row of ``desired`` and ``features`` (N, m), shape (N,) (px); the same bits."""
-    difference = desired - features
-    squares = difference * difference
-    distances = np.sqrt(squares[:, 0::2] + squares[:, 1::2])
-    total = distances[:, 0].copy()
-    for dot in range(1, distances.shape[1]):
-        total += distances[:, dot]
-    return total * inverse_dot_count
+    """:func:`feature_error` of each row of ``desired`` and ``features`` (N, m), shape (N,) (px); the same bits.
+
+    The distances are laid out one dot per row, ``(m / 2, N)``, so that one reduction over
+    the dots adds them left to right (numpy reduces an outer axis element by element in
+    order; a test checks the bits against :func:`feature_error` for batches of 1 to many).
+    """
+    difference = np.subtract(desired, features)
+    np.multiply(difference, difference, out=difference)
+    distances = np.empty((difference.shape[1] // 2, len(difference)))
+    np.add(difference[:, 0::2], difference[:, 1::2], out=distances.T)
+    np.sqrt(distances, out=distances)
+    if len(difference) < 2:
+        # A single row is one contiguous run, which numpy would sum pairwise: add in order.
+        total = distances[0].copy()
+        for dot in range(1, len(distances)):
+            total += distances[dot]
+    else:
+        total = np.add.reduce(distances, axis=0)
+    total *= inverse_dot_count
+    return total
 
 
 _ACTION_RULE = "a normalised joint step of shape (3,) with finite values, clipped to [-1, 1]"

@@ -107,17 +107,24 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._lower, self._upper = self.rig.stage.lower_array, self.rig.stage.upper_array
         self._step_index = np.zeros(n, dtype=np.int64)
         self._elapsed = np.zeros(n, dtype=np.int64)
+        # Per-episode arrays are stored row (reference or drawn measurement) first, env second,
+        # so that a step of envs in step reads one contiguous block instead of N scattered rows.
         n_references = self.task.n_references
-        self._desired_pairs = np.zeros((n, n_references, 2 * m))
-        self._desired_joints = np.zeros((n, n_references, 3))
-        self._last_row = np.zeros(n, dtype=np.int64)
+        self._desired_pairs = np.zeros((n_references, n, 2 * m))
+        self._desired_joints = np.zeros((n_references, n, 3))
+        #: The last reference row: every episode of the task has ``n_references`` references.
+        self._last_row = n_references - 1
         self._chunk = self.measurement.chunk_length(self.task.measurements_per_chunk)
         self._additive = self.measurement.sensor.additive
-        self._added_noise = np.zeros((n, self._chunk, m))
-        self._pixel_errors = np.zeros((n, self._chunk, 2 * m)) if self._additive else None
-        self._surely_visible = np.zeros((n, self._chunk), dtype=bool)
+        self._added_noise = None if self._additive else np.zeros((self._chunk, n, m))
+        self._pixel_errors = np.zeros((self._chunk, n, 2 * m)) if self._additive else None
+        self._surely_visible = np.zeros((self._chunk, n), dtype=bool)
         self._sensor_draws: list | None = None if self._additive else [None] * n
         self._draw_row = np.full(n, self._chunk, dtype=np.int64)
+        # While every env is at the same step and draw row (they started together: the usual
+        # case), those rows as ints, so that a step slices instead of gathering; else None.
+        self._common_step: int | None = None
+        self._common_draw_row: int | None = None
         self._detection_rngs: list = [None] * n
         self._noise_rngs: list = [None] * n
         self._np_randoms: list = [None] * n
@@ -125,7 +132,12 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._pending = np.zeros((n, self._delay, 3))
         self._pending_head = 0
         self._autoreset = np.zeros(n, dtype=bool)
+        self._any_autoreset = False
         self._features = np.zeros((n, m))
+        # The "_key" mask of an entry every env has: one read-only array shared by those entries.
+        self._every_env = np.ones(n, dtype=bool)
+        self._every_env.flags.writeable = False
+        self._projected = np.empty((n, m))  # the noise-free features of a step (work array)
         #: The last observation returned (for the envs a masked reset leaves alone).
         self._last_observation = {"features": np.zeros((n, m)), "joints": np.zeros((n, 3)), "desired": np.zeros((n, m))}
         self._path: list = []
@@ -150,7 +162,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         """
         steps = check_integer("steps", steps, low=0)
         rows = np.minimum(self._step_index + steps, self._last_row)
-        return self._desired_pairs[self._envs, rows, : self._m]
+        return self._desired_pairs[rows, self._envs, : self._m]
 
     def calibrate(self, n_poses: int = 30, seed: int | None = None, index: int = 0):
         """Weak calibration of env ``index`` (:meth:`StereoServoEnv.calibrate`); every env shares the rig."""
@@ -200,6 +212,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
                 if seeds[index] is not None:
                     self._np_randoms[index], _ = seeding.np_random(seeds[index])
             self._autoreset[indices] = False
+            self._any_autoreset = bool(self._autoreset.any())
             last = self._last_observation
             reset_observation, info = self._reset_envs(indices)
             observation = {key: value.copy() for key, value in last.items()}
@@ -210,6 +223,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         for index, env_seed in enumerate(seeds):
             self._np_randoms[index], _ = seeding.np_random(env_seed)
         self._autoreset[:] = False
+        self._any_autoreset = False
         self._pending_head = 0
         observation, info = self._reset_envs(self._envs)
         self._last_observation = observation
@@ -231,39 +245,60 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got shape {commands.shape}")
         if not np.isfinite(commands).all():
             raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got non-finite values")
+        any_resetting = self._any_autoreset
         resetting = self._autoreset
-        stepping = ~resetting
-        clipped = np.clip(commands, -1.0, 1.0)
-        step_clipped = np.any(clipped != commands, axis=1)
+        # np.clip's values, through the two ufuncs (np.clip's Python layer costs more than both).
+        clipped = np.maximum(commands, -1.0)
+        np.minimum(clipped, 1.0, out=clipped)
+        step_clipped = (clipped != commands).any(axis=1)
         if self._delay:
+            stepping = ~resetting
             applied = self._pending[:, self._pending_head].copy()
             self._pending[stepping, self._pending_head] = clipped[stepping]
             self._pending_head = (self._pending_head + 1) % self._delay
             clipped = applied
         previous = self._q
-        target = previous + clipped * self.joint_step_limit
-        q = np.minimum(np.maximum(target, self._lower), self._upper)
-        at_joint_limit = np.any(q != target, axis=1)
-        move = q - previous
-        if resetting.any():
+        target = clipped
+        target *= self.joint_step_limit
+        target += previous
+        q = np.maximum(target, self._lower)
+        np.minimum(q, self._upper, out=q)
+        at_joint_limit = (q != target).any(axis=1)
+        move = np.subtract(q, previous, out=target)
+        if any_resetting:
             q[resetting] = previous[resetting]
+            stepping = ~resetting
+            self._step_index += stepping
+            self._elapsed += stepping
+            self._common_step = None  # set again by the reset below if every env resets
+        else:
+            self._step_index += 1
+            self._elapsed += 1
+            if self._common_step is not None:
+                self._common_step += 1
         self._q = q
-        self._step_index += stepping
-        self._elapsed += stepping
         detected, features, visible = self._measure(self._envs)
-        rows = np.minimum(self._step_index, self._last_row)
-        pairs = self._desired_pairs[self._envs, rows]
+        if self._common_step is not None:
+            row = min(self._common_step, self._last_row)
+            pairs = self._desired_pairs[row].copy()
+            joints = self._desired_joints[row].copy()
+        else:
+            rows = np.minimum(self._step_index, self._last_row)
+            pairs = self._desired_pairs[rows, self._envs]
+            joints = self._desired_joints[rows, self._envs]
         desired, desired_detected = pairs[:, : self._m], pairs[:, self._m :]
         feature_error = self._feature_errors(desired, features)
         terminated, info = self._info(
-            move, step_clipped, at_joint_limit, feature_error, detected, desired_detected, rows, visible
+            move, step_clipped, at_joint_limit, feature_error, detected, desired_detected, joints, visible
         )
-        reward = -feature_error
+        reward = np.negative(feature_error)
         truncated = (
-            self._elapsed >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros_like(terminated)
+            self._elapsed >= self.max_episode_steps
+            if self.max_episode_steps is not None
+            else np.zeros(self.num_envs, dtype=bool)
         )
         observation = {"features": features, "joints": q.copy(), "desired": desired}
-        if resetting.any():
+        if any_resetting:
             indices = np.flatnonzero(resetting)
             reset_observation, reset_info = self._reset_envs(indices)
             for key in observation:
@@ -279,6 +314,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
                 self._path = [features[0].copy()]
             del self._path[:-RENDER_PATH_LENGTH]
         self._autoreset = terminated | truncated
+        self._any_autoreset = bool(self._autoreset.any())
         self._last_observation = observation
         return observation, reward, terminated, truncated, info
 
@@ -289,8 +325,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             return None
         from vs_gym.rendering import draw_stereo_views
 
-        row = min(int(self._step_index[0]), int(self._last_row[0]))
-        return draw_stereo_views(self.rig, self._features[0], self._desired_pairs[0, row, : self._m], self._path)
+        row = min(int(self._step_index[0]), self._last_row)
+        return draw_stereo_views(self.rig, self._features[0], self._desired_pairs[row, 0, : self._m], self._path)
 
     # --- internals ----------------------------------------------------------------------------
     def _reset_envs(self, indices: np.ndarray):
@@ -301,16 +337,19 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             start, joints, pairs, self._detection_rngs[index], self._noise_rngs[index] = self.env._begin_episode(
                 self._np_randoms[index]
             )
-            self._desired_joints[index], self._desired_pairs[index] = joints, pairs
-            self._last_row[index] = len(pairs) - 1
+            self._desired_joints[:, index], self._desired_pairs[:, index] = joints, pairs
             self._q[index] = start
             self._draw_row[index] = self._chunk
         self._step_index[indices] = 0
         self._elapsed[indices] = 0
+        every = len(indices) == self.num_envs
+        # Envs reset together are in step until one of them resets alone.
+        self._common_step = 0 if every else None
+        self._common_draw_row = self._chunk if every else None
         if self._delay:
             self._pending[indices] = 0.0
         detected, features, visible = self._measure(indices)
-        pairs = self._desired_pairs[indices, 0]
+        pairs = self._desired_pairs[0, indices]
         desired, desired_detected = pairs[:, :m], pairs[:, m:]
         feature_error = self._feature_errors(desired, features)
         # A reset's info has no termination entry (the single env ignores an invisible start too).
@@ -321,8 +360,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             feature_error,
             detected,
             desired_detected,
-            np.zeros(len(indices), dtype=np.int64),
-            np.ones(len(indices), dtype=bool),
+            self._desired_joints[0, indices],
+            None,
             indices,
         )
         self._features = self._features.copy()  # the last step's array is the user's
@@ -335,68 +374,100 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             "desired": np.zeros((self.num_envs, m)),
         }
         observation["features"][indices], observation["desired"][indices] = features, desired
-        if len(indices) == self.num_envs:
+        if every:
             return observation, info
         return observation, _expand_info(info, indices, self.num_envs)
 
     def _measure(self, indices: np.ndarray):
         """The envs ``indices``' measurements at their poses with their next drawn rows: detected
         (before the added noise) and measured features (px), clipped where a dot is out of view,
-        and whether every dot is visible."""
-        exhausted = indices[self._draw_row[indices] >= self._chunk]
-        for index in exhausted.tolist():
-            draws = self.measurement.draw(self._detection_rngs[index], self._noise_rngs[index], self._chunk)
-            self._added_noise[index] = draws.added_noise
-            if self._additive:
-                self._pixel_errors[index], self._surely_visible[index] = draws.pixel_errors, draws.surely_visible
-            else:
-                self._sensor_draws[index] = draws.sensor_draws
-            self._draw_row[index] = 0
-        every = indices is self._envs
-        rows = self._draw_row[indices]
-        self._draw_row[indices] += 1
+        and whether every dot is visible (None: all of them)."""
+        every = indices is self._envs or len(indices) == self.num_envs
+        row = self._common_draw_row if every else None
+        if row is not None:
+            if row >= self._chunk:
+                self._draw(indices)
+                row = 0
+            self._common_draw_row = row + 1
+            self._draw_row += 1
+            rows = None
+        else:
+            exhausted = indices[self._draw_row[indices] >= self._chunk]
+            if len(exhausted):
+                self._draw(exhausted)
+            rows = self._draw_row[indices]
+            self._draw_row[indices] += 1
         m = self._m
         q = self._q if every else self._q[indices]
-        # Envs that reset together draw in step: then their rows are one slice, not a gather.
-        row = int(rows[0]) if every and rows.min() == rows.max() else None
         if self._additive:
-            both = self.rig.features_twice_many(q)
-            both += self._pixel_errors[indices, rows] if row is None else self._pixel_errors[:, row]
+            # Both measurements in one sum: the projections broadcast against [detection error,
+            # detection error + added noise] (the single env's one sum, row by row).
+            projected = self.rig.features_at_each(q, out=self._projected if every else None)
+            errors = self._pixel_errors[row] if rows is None else self._pixel_errors[rows, indices]
+            both = np.add(projected[:, None, :], errors.reshape(len(q), 2, m)).reshape(len(q), 2 * m)
             detected, features = both[:, :m], both[:, m:]
-            visible = self._surely_visible[indices, rows] if row is None else self._surely_visible[:, row].copy()
+            surely = self._surely_visible[row] if rows is None else self._surely_visible[rows, indices]
+            if surely.all():
+                return detected, features, None
+            visible = surely.copy()
             unsure = np.flatnonzero(~visible)
-            if len(unsure):
-                visible[unsure] = self.rig.features_visible_many(features[unsure])
+            visible[unsure] = self.rig.features_visible_many(features[unsure])
         else:
+            rows = np.full(len(indices), row) if rows is None else rows
             pairs = zip(indices.tolist(), rows.tolist(), strict=True)
             draws = np.stack([self._sensor_draws[index][row] for index, row in pairs])
             detected = self.measurement.sensor.measure_drawn(q, draws)
-            features = detected + self._added_noise[indices, rows]
+            features = detected + self._added_noise[rows, indices]
             visible = self.rig.features_visible_many(features)
-        if not visible.all():
-            hidden = np.flatnonzero(~visible)
-            detected[hidden] = self.measurement.clip(detected[hidden])
-            features[hidden] = self.measurement.clip(features[hidden])
+        if visible.all():
+            return detected, features, None
+        hidden = np.flatnonzero(~visible)
+        detected[hidden] = self.measurement.clip(detected[hidden])
+        features[hidden] = self.measurement.clip(features[hidden])
         return detected, features, visible
+
+    def _draw(self, indices: np.ndarray) -> None:
+        """Draw the next chunk of measurement randomness of the envs ``indices``."""
+        for index in indices.tolist():
+            draws = self.measurement.draw(self._detection_rngs[index], self._noise_rngs[index], self._chunk)
+            if self._additive:
+                self._pixel_errors[:, index], self._surely_visible[:, index] = draws.pixel_errors, draws.surely_visible
+            else:
+                self._added_noise[:, index] = draws.added_noise
+                self._sensor_draws[index] = draws.sensor_draws
+            self._draw_row[index] = 0
 
     def _feature_errors(self, desired: np.ndarray, features: np.ndarray) -> np.ndarray:
         """Mean distance between desired and measured centroids per env (px), as the single env computes it."""
         return feature_errors(desired, features, self.env._inverse_dot_count)
 
     def _info(
-        self, move, step_clipped, at_joint_limit, feature_error, detected, desired_detected, rows, visible, indices=None
+        self,
+        move,
+        step_clipped,
+        at_joint_limit,
+        feature_error,
+        detected,
+        desired_detected,
+        desired_joints,
+        visible,
+        indices=None,
     ):
+        """The task's end and the info of the envs ``indices`` (None: every env, which stepped);
+        ``visible`` None when every dot of every env is visible."""
         every = indices is None  # every env steps: whole arrays, no gathers
-        indices = self._envs if every else indices
-        joints = self._desired_joints[indices, rows]
-        difference = joints - (self._q if every else self._q[indices])
-        joint_error = np.sqrt(difference[:, 0] ** 2 + difference[:, 1] ** 2 + difference[:, 2] ** 2)
+        q = self._q if every else self._q[indices]
+        difference = np.subtract(desired_joints, q)
+        np.multiply(difference, difference, out=difference)
+        joint_error = difference[:, 0] + difference[:, 1]
+        joint_error += difference[:, 2]
+        np.sqrt(joint_error, out=joint_error)
         terminated, entries = self.task.status_many(
             self._step_index.copy() if every else self._step_index[indices], feature_error
         )
         terminated = np.array(terminated, dtype=bool)  # a copy: the task may return one of its entries
         info = {
-            "desired_joints": joints,
+            "desired_joints": desired_joints,
             "move": move,
             "feature_error": feature_error,
             "joint_error": joint_error,
@@ -406,14 +477,16 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             "desired_detected": desired_detected,
             **entries,
         }
-        if not visible.all():
-            terminated = terminated | ~visible
-            reason = np.full(len(indices), None, dtype=object)
+        n = len(feature_error)
+        mask = self._every_env if n == self.num_envs else np.ones(n, dtype=bool)
+        if visible is not None:
+            terminated |= ~visible
+            reason = np.full(n, None, dtype=object)
             reason[~visible] = _LEFT_THE_IMAGE
             info["termination_reason"], info["_termination_reason"] = reason, ~visible
         for key in list(info):
-            if not key.startswith("_") and f"_{key}" not in info:
-                info[f"_{key}"] = np.ones(len(indices), dtype=bool)
+            if key[0] != "_" and f"_{key}" not in info:
+                info[f"_{key}"] = mask
         return terminated, info
 
 
