@@ -230,6 +230,13 @@ class KalmanEstimator(JacobianEstimator):
             np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
         )
         count, m, n = len(state), *self.J.shape[1:]
+        if not keep.any():  # the common case: every env takes its update
+            self.put("x", envs, state)
+            self.put("J", envs, state.reshape(count, m, n))
+            self.put("P", envs, 0.5 * (covariance + np.swapaxes(covariance, -1, -2)))
+            for name, value in {"K": gain, **(extra or {})}.items():
+                self.put(name, envs, value)
+            return
         self.put("x", envs, np.where(keep[:, None], self.rows("x", envs), state))
         self.put("J", envs, self.rows("x", envs).reshape(count, m, n))
         self.put(
