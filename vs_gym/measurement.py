@@ -85,6 +85,7 @@ class Measurement:
         self.teach_noise = bool(teach_noise)
         #: Noise below this bound (px) keeps every dot of every pose of the workspace visible.
         self.visibility_margin = rig.workspace_margin()
+        self._m = rig.n_features
 
     def chunk_length(self, requested: int) -> int:
         """Measurements per chunk: ``requested``, at most ``sensor.chunk_size`` and :data:`MAX_MEASUREMENT_CHUNK`."""
@@ -112,7 +113,7 @@ class Measurement:
         visible. The single env's fast path; fresh arrays."""
         if draws.sensor_draws is None:
             # Both measurements in one sum (fresh arrays, in one buffer that nothing else holds).
-            both, m = self.rig.features_twice_at(*q) + draws.pixel_errors[row], self.rig.n_features
+            both, m = self.rig.features_twice_at(*q) + draws.pixel_errors[row], self._m
             detected, features = both[:m], both[m:]
             return detected, features, draws.surely_visible_list[row] or self.rig.features_visible(features)
         detected = self.sensor.measure_drawn(np.array([q]), draws.sensor_draws[row : row + 1])[0]

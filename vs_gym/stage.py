@@ -135,7 +135,7 @@ class Stage:
 
     def joint_terms_at(self, carriage: float, tilt: float, roll: float) -> np.ndarray:
         """:meth:`joint_terms` of one pose as three floats (mm, deg, deg), shape ``(n_terms,)``: a step's path."""
-        return np.array(self._terms(carriage, tilt, roll, math.cos, math.sin, 1.0))
+        return np.array(self._terms(carriage, tilt, roll, math.cos, math.sin, 1.0), dtype=float)
 
     def joint_terms_derivative(self, joint_positions) -> np.ndarray:
         """``dz/dq`` at each row of ``joint_positions`` (K, 3), shape ``(K, 3, n_terms)`` (per mm, per deg)."""

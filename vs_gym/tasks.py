@@ -100,11 +100,12 @@ class TrackingTask(Task):
         self.warmup_steps = check_integer("warmup_steps", warmup_steps, low=0)
         self.bow = check_number("bow", bow, 0, 0.5, unit="fraction of the joint range")
         self.trajectories: LinkedTrajectories | None = None
+        self._episode_length = self.warmup_steps + self.n_trajectories * self.points_per_trajectory
 
     @property
     def episode_length(self) -> int:
         """Steps of an episode: warm-up plus every reference."""
-        return self.warmup_steps + self.n_trajectories * self.points_per_trajectory
+        return self._episode_length
 
     @property
     def n_references(self) -> int:
@@ -128,18 +129,23 @@ class TrackingTask(Task):
             return False
         trajectory, reference = divmod(tracking_step - 1, self.points_per_trajectory)
         info["phase"], info["trajectory"], info["reference"] = "tracking", trajectory, reference + 1
-        return step_index >= self.episode_length
+        return step_index >= self._episode_length
 
     def status_many(self, step_index, feature_error):
         tracking_step = step_index - self.warmup_steps
-        warmup = tracking_step <= 0
+        tracking = tracking_step > 0
         trajectory, reference = np.divmod(tracking_step - 1, self.points_per_trajectory)
+        reference += 1
+        if not tracking.all():
+            warmup = ~tracking
+            trajectory[warmup] = reference[warmup] = -1
+        # The phase by a gather on "tracking?" (cheaper than np.where on object arrays).
         entries = {
-            "phase": _TRACKING_PHASES[(~warmup).astype(np.intp)],
-            "trajectory": np.where(warmup, -1, trajectory),
-            "reference": np.where(warmup, -1, reference + 1),
+            "phase": _TRACKING_PHASES.take(tracking.view(np.uint8)),
+            "trajectory": trajectory,
+            "reference": reference,
         }
-        return step_index >= self.episode_length, entries
+        return step_index >= self._episode_length, entries
 
 
 class PositioningTask(Task):

@@ -23,9 +23,7 @@ makes a step cheap.
 
 from __future__ import annotations
 
-import functools
 import math
-import operator
 from collections import deque
 
 import gymnasium as gym
@@ -42,6 +40,8 @@ from vs_gym.target import DotTarget
 from vs_gym.tasks import Task, make_task
 from vs_gym.validation import check_choice, check_integer, check_number
 
+_sqrt = math.sqrt
+
 #: How many past feature vectors ``render()`` draws as the recent path.
 RENDER_PATH_LENGTH = 60
 #: The most memory an episode's references may take (bytes, estimated): 2 GiB.
@@ -54,12 +54,14 @@ def feature_error(desired: np.ndarray, features: np.ndarray, inverse_dot_count: 
     ``sqrt(du^2 + dv^2)`` per dot, summed left to right, times ``inverse_dot_count``: plain
     IEEE operations in a fixed order, so that :func:`feature_errors` of a batch gives the same
     bits (``math.hypot``, 0.2's form, has no batched twin with its rounding). On a list of
-    floats: for 10-20 coordinates, cheaper than numpy calls.
+    floats, in a plain loop: for 10-20 coordinates, cheaper than numpy calls or ``map`` chains.
     """
-    difference = (desired - features).tolist()
-    u, v = difference[0::2], difference[1::2]
-    squares = map(operator.add, map(operator.mul, u, u), map(operator.mul, v, v))
-    return functools.reduce(operator.add, map(math.sqrt, squares)) * inverse_dot_count
+    coordinates = iter((desired - features).tolist())
+    total = 0.0  # 0 + the first distance is that distance: the sum is left to right from the first
+    for du in coordinates:
+        dv = next(coordinates)
+        total += _sqrt(du * du + dv * dv)
+    return total * inverse_dot_count
 
 
 def feature_errors(desired: np.ndarray, features: np.ndarray, inverse_dot_count: float) -> np.ndarray:
@@ -168,9 +170,10 @@ class StereoServoEnv(gym.Env):
         self._desired, self._desired_detected = self._desired_pair[:, :m], self._desired_pair[:, m:]
         self._last_row = 0
         self._desired_joints = np.zeros((1, stage.n_joints))
+        self._desired_joint_rows = self._desired_joints.tolist()
         self._detection_rng = self._noise_rng = np.random.default_rng(0)
         self._draws = MeasurementDraws(np.zeros((0, m)))
-        self._draw_row = 0
+        self._draw_row = self._draw_count = 0
         # Commands not applied yet (action_delay > 0), oldest first.
         self._pending_commands: deque | None = None
         self._path: deque = deque(maxlen=RENDER_PATH_LENGTH)
@@ -304,9 +307,11 @@ class StereoServoEnv(gym.Env):
         )
         m = self.rig.n_features
         self._desired, self._desired_detected = self._desired_pair[:, :m], self._desired_pair[:, m:]
+        # The reference joints as floats: a step reads three of them (cheaper than a numpy row).
+        self._desired_joint_rows = self._desired_joints.tolist()
         self._last_row = len(self._desired_pair) - 1
         self._draws = MeasurementDraws(np.zeros((0, m)))
-        self._draw_row = 0
+        self._draw_row = self._draw_count = 0
         self._pending_commands = deque([(0.0, 0.0, 0.0)] * self.action_delay) if self.action_delay else None
         self._q = tuple(float(value) for value in start)
         self._step_index = self._row = 0
@@ -321,9 +326,10 @@ class StereoServoEnv(gym.Env):
         pair, m = self._desired_pair[0].copy(), self.rig.n_features
         desired, desired_detected = pair[:m], pair[m:]
         feature_error = self._feature_error(desired, self._features)
-        info = self._info((0.0, 0.0, 0.0), False, False, feature_error, detected, desired_detected)
+        q0, q1, q2 = self._q
+        joints, info = self._info(q0, q1, q2, 0.0, 0.0, 0.0, False, False, feature_error, detected, desired_detected, 0)
         self.task.status(0, feature_error, info)
-        observation = {"features": self._features.copy(), "joints": np.array(self._q), "desired": desired}
+        observation = {"features": self._features.copy(), "joints": joints, "desired": desired}
         return observation, info
 
     def step(self, action):
@@ -373,13 +379,25 @@ class StereoServoEnv(gym.Env):
         pair, m = self._desired_pair[row].copy(), self._n_features
         desired, desired_detected = pair[:m], pair[m:]
         feature_error = self._feature_error(desired, features)
-        move = (q0 - p0, q1 - p1, q2 - p2)
-        info = self._info(move, step_clipped, at_joint_limit, feature_error, detected, desired_detected, row)
+        joints, info = self._info(
+            q0,
+            q1,
+            q2,
+            q0 - p0,
+            q1 - p1,
+            q2 - p2,
+            step_clipped,
+            at_joint_limit,
+            feature_error,
+            detected,
+            desired_detected,
+            row,
+        )
         terminated = self.task.status(step_index, feature_error, info)
         if not visible:
             terminated = True
             info["termination_reason"] = "a dot left the image of a camera"
-        observation = {"features": features, "joints": np.array(self._q), "desired": desired}
+        observation = {"features": features, "joints": joints, "desired": desired}
         return observation, -feature_error, terminated, False, info
 
     def render(self):
@@ -431,10 +449,10 @@ class StereoServoEnv(gym.Env):
         """At the current pose, with the next row of the drawn randomness: the detected features
         (before the added noise), the measured ones (after it) (px), and whether all are visible."""
         row = self._draw_row
-        if row >= len(self._draws):
+        if row >= self._draw_count:
             n = self.measurement.chunk_length(self.task.measurements_per_chunk)
             self._draws = self.measurement.draw(self._detection_rng, self._noise_rng, n)
-            row = 0
+            self._draw_count, row = len(self._draws), 0
         self._draw_row = row + 1
         return self.measurement.measure_at(self._q, self._draws, row)
 
@@ -442,13 +460,16 @@ class StereoServoEnv(gym.Env):
         """Mean distance between desired and measured centroids, over dots and cameras (px)."""
         return feature_error(desired, features, self._inverse_dot_count)
 
-    def _info(self, move, step_clipped, at_joint_limit, feature_error, detected, desired_detected, row=0) -> dict:
-        desired_joints = self._desired_joints[row]
-        d0, d1, d2 = desired_joints.tolist()
-        q0, q1, q2 = self._q
-        return {
-            "desired_joints": desired_joints.copy(),
-            "move": np.array(move),
+    def _info(
+        self, q0, q1, q2, m0, m1, m2, step_clipped, at_joint_limit, feature_error, detected, desired_detected, row
+    ):
+        """The observation's joints and the step's info, at pose ``(q0, q1, q2)`` after the move
+        ``(m0, m1, m2)``, at reference ``row``: the three joint vectors in one fresh array."""
+        d0, d1, d2 = self._desired_joint_rows[row]
+        vectors = np.array((q0, q1, q2, m0, m1, m2, d0, d1, d2), dtype=float)
+        return vectors[:3], {
+            "desired_joints": vectors[6:],
+            "move": vectors[3:6],
             "feature_error": feature_error,
             "joint_error": math.sqrt((d0 - q0) ** 2 + (d1 - q1) ** 2 + (d2 - q2) ** 2),
             "step_clipped": step_clipped,
