@@ -232,3 +232,32 @@ def test_true_jacobians_of_a_batch_of_poses_are_those_of_single_poses():
         singles = np.array([rig.jacobian(pose) for pose in poses])
         for count in (1, 2, 7, 64, 257):
             np.testing.assert_array_equal(rig.jacobian_many(poses[:count]), singles[:count])
+
+
+def test_a_batch_recorder_gives_each_env_the_log_of_its_own_recorder():
+    """``BatchEpisodeRecorder`` (one gather per step) against one ``EpisodeRecorder`` per env."""
+    from vs_gym.metrics import BatchEpisodeRecorder, EpisodeRecorder
+
+    count = 4
+    vector = harness.make_vector_env(count, 3, "0.5", n_trajectories=2)
+    batch = BatchEpisodeRecorder(count, 2)
+    singles = [EpisodeRecorder(2) for _ in range(count)]
+    rng = np.random.default_rng(0)
+    observation, info = vector.reset(seed=[1, 2, 3, 4])
+    counted = np.ones(count, dtype=bool)
+    for step in range(140):
+        batch.record(observation, info, None if step == 0 else counted)
+        for index in np.flatnonzero(counted):
+            singles[index].record(observation, info, env_index=index)
+        if step == 70:
+            counted[2] = False  # env 2 stops counting, as a failed run of a batch does
+        observation, _, _, _, info = vector.step(rng.uniform(-0.3, 0.3, size=(count, 3)))
+    for index, single in enumerate(singles):
+        ours, theirs = batch.log(index), single.log()
+        for field in ("features", "desired", "joints", "desired_joints", "moves", "features_detected"):
+            np.testing.assert_array_equal(getattr(ours, field), getattr(theirs, field))
+        np.testing.assert_array_equal(ours.desired_detected, theirs.desired_detected)
+        assert len(theirs.features) > 20
+    assert len(batch.log(2).features) < len(batch.log(1).features)
+    with pytest.raises(ValueError, match="before tracking started"):
+        BatchEpisodeRecorder(2, 1).log(0)

@@ -167,6 +167,70 @@ class EpisodeRecorder:
         return EpisodeLog(**arrays, n_trajectories=self.n_trajectories, n_cameras=self.n_cameras)
 
 
+class BatchEpisodeRecorder:
+    """The :class:`EpisodeRecorder` of every env of a vector env at once: one call per step.
+
+    ``record(observation, info, envs)`` keeps the tracking steps of the envs of the boolean
+    mask ``envs`` (None: all) from a batched observation and Gymnasium's dict-of-arrays info;
+    ``log(index)`` is exactly the log an :class:`EpisodeRecorder` fed ``record(observation,
+    info, env_index=index)`` at the same steps would give (the same rows, values and order; a
+    test checks it), at the cost of one gather per step instead of one per env and step.
+    """
+
+    def __init__(self, n_envs: int, n_trajectories: int, n_cameras: int = 2):
+        self.n_envs = n_envs
+        self.n_trajectories = n_trajectories
+        self.n_cameras = n_cameras
+        self._envs: list[np.ndarray] = []  # per recorded step, the envs kept
+        self._rows: dict[str, list] = {field: [] for field, *_ in _RECORDED}
+        self._rows["features_detected"], self._rows["desired_detected"] = [], []
+        self._stacked: tuple[np.ndarray, dict] | None = None
+
+    def record(self, observation: dict, info: dict, envs=None) -> None:
+        """Keep one step's values of the envs ``envs`` (boolean mask, None: all) that are tracking."""
+        phase, has_phase = info.get("phase"), info.get("_phase")
+        if phase is None:
+            return
+        keep = np.asarray(phase) == "tracking"
+        if has_phase is not None:
+            keep &= np.asarray(has_phase, dtype=bool)
+        if envs is not None:
+            keep &= np.asarray(envs, dtype=bool)
+        if not keep.any():
+            return
+        rows = np.flatnonzero(keep)
+        self._stacked = None
+        self._envs.append(rows)
+        sources = {"observation": observation, "info": info}
+        for field, source, key in _RECORDED:
+            self._rows[field].append(np.asarray(sources[source][key], dtype=float)[rows])
+        for field, fallback in (("features_detected", "features"), ("desired_detected", "desired")):
+            value, present = info.get(field), info.get(f"_{field}")
+            measured = np.asarray(observation[fallback], dtype=float)[rows]
+            if value is None:
+                self._rows[field].append(measured)
+                continue
+            value = np.asarray(value, dtype=float)[rows]
+            if present is not None:  # an env without the entry uses the observation's, as EpisodeRecorder does
+                value = np.where(np.asarray(present, dtype=bool)[rows][:, None], value, measured)
+            self._rows[field].append(value)
+
+    def log(self, index: int) -> EpisodeLog:
+        """The log of env ``index``'s tracking steps recorded so far (ValueError if it has none)."""
+        if self._stacked is None:
+            envs = np.concatenate(self._envs) if self._envs else np.zeros(0, dtype=np.intp)
+            self._stacked = (envs, {key: np.concatenate(rows) for key, rows in self._rows.items() if rows})
+        envs, arrays = self._stacked
+        mine = envs == index
+        if not mine.any():
+            raise ValueError("no tracking step was recorded: the episode ended before tracking started")
+        return EpisodeLog(
+            **{key: values[mine] for key, values in arrays.items()},
+            n_trajectories=self.n_trajectories,
+            n_cameras=self.n_cameras,
+        )
+
+
 def _select(batch: dict, index: int) -> dict:
     """One env's entries of a vector env's observation or info (Gymnasium's dict of arrays).
 

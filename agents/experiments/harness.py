@@ -23,7 +23,7 @@ import agents
 import vs_gym  # noqa: F401  (registers the environments)
 from agents.laws import LAWS
 from vs_gym.imaging import FEATURE_MODES
-from vs_gym.metrics import EpisodeRecorder, noise_free_index_0, summarize
+from vs_gym.metrics import BatchEpisodeRecorder, EpisodeRecorder, noise_free_index_0, summarize
 from vs_gym.noise import make_noise
 from vs_gym.validation import parse_spec
 
@@ -581,16 +581,22 @@ def run_batched_episodes(
     seeds = [int(seed) for seed in seeds]
     count = len(seeds)
     single = env.env.unwrapped  # the vector env's single env: its rig, trajectories, references
-    recorders = [EpisodeRecorder(single.n_trajectories) for _ in range(count)]
+    recorder = BatchEpisodeRecorder(count, single.n_trajectories)
     tallies = [_Tally() for _ in range(count)]
+    # What every step counts, batch-wide (split env by env after the episode): the envs still
+    # counted with their clipped flags and mean centroid errors; the envs whose estimate was
+    # used, with it, the pose it was used at and its move condition.
+    counted, clipped, feature_errors = [], [], []
+    estimated, estimates_used, poses_used, conditions_used = [], [], [], []
+    steps = np.zeros(count, dtype=np.int64)
     predict_time, env_time = np.zeros(count), np.zeros(count)
     started = time.perf_counter()
     observation, info = env.reset(seed=seeds)
     env_time += (time.perf_counter() - started) / count
     running = np.ones(count, dtype=bool)
-    for index in range(count):
-        recorders[index].record(observation, info, env_index=index)
-        if on_step is not None:
+    recorder.record(observation, info)
+    if on_step is not None:
+        for index in range(count):
             on_step(index, observation, info)
     episode_start = np.ones(count, dtype=bool)
     while running.any():
@@ -602,15 +608,15 @@ def run_batched_episodes(
         predict_time[running] += (time.perf_counter() - started) / running.sum()
         episode_start = np.zeros(count, dtype=bool)
         estimates = agent.jacobian_estimates()
-        if any(estimates[index] is not None for index in np.flatnonzero(running)):
-            poses = env.joints  # where the estimates were used (the truths come after the episode)
-            conditions = agent.move_conditions()
-            for index in np.flatnonzero(running):
-                if estimates[index] is not None:
-                    tallies[index].add_estimate(np.asarray(estimates[index], float), poses[index], conditions[index])
+        rows = [index for index in np.flatnonzero(running) if estimates[index] is not None]
+        if rows:
+            estimated.append(np.array(rows))
+            estimates_used.append(np.array([estimates[index] for index in rows], dtype=float))
+            poses_used.append(env.joints[rows])  # the truths at these poses come after the episode
+            conditions_used.append(np.array(agent.move_conditions(), dtype=float)[rows])
         actions = np.array(actions, dtype=np.float64).reshape(count, -1)
         for index in np.flatnonzero(running & ~np.isfinite(actions).all(axis=1)):
-            tallies[index].reasons.append(f"non-finite action at step {tallies[index].steps + 1}")
+            tallies[index].reasons.append(f"non-finite action at step {steps[index] + 1}")
             running[index] = False
         if not running.any():
             break
@@ -618,19 +624,54 @@ def run_batched_episodes(
         started = time.perf_counter()
         observation, _, terminated, truncated, info = env.step(actions)
         env_time[running] += (time.perf_counter() - started) / running.sum()
-        reasons = info.get("termination_reason")
-        has_reason = info.get("_termination_reason", np.zeros(count, dtype=bool))
-        for index in np.flatnonzero(running):
-            recorders[index].record(observation, info, env_index=index)
-            if on_step is not None:
+        steps += running
+        rows = np.flatnonzero(running)
+        counted.append(rows)
+        clipped.append(np.asarray(info["step_clipped"], dtype=bool)[rows])
+        feature_errors.append(np.asarray(info["feature_error"], dtype=float)[rows])
+        recorder.record(observation, info, running)
+        if on_step is not None:
+            for index in rows:
                 on_step(index, observation, info)
-            reason = reasons[index] if has_reason[index] else None
-            tallies[index].add_step(info["step_clipped"][index], info["feature_error"][index], reason)
+        has_reason = info.get("_termination_reason")
+        if has_reason is not None:
+            for index in np.flatnonzero(running & has_reason):
+                tallies[index].reasons.append(f"{info['termination_reason'][index]} at step {steps[index]}")
         running &= ~(np.asarray(terminated) | np.asarray(truncated))
+    _split_by_env(tallies, counted, clipped, feature_errors, estimated, estimates_used, poses_used, conditions_used)
     return [
-        tally.result(recorder, single, runaway_feature_error_px, float(predict), float(stepping))
-        for tally, recorder, predict, stepping in zip(tallies, recorders, predict_time, env_time, strict=True)
+        tally.result(_EnvLog(recorder, index), single, runaway_feature_error_px, float(predict), float(stepping))
+        for index, (tally, predict, stepping) in enumerate(zip(tallies, predict_time, env_time, strict=True))
     ]
+
+
+def _split_by_env(tallies, counted, clipped, feature_errors, estimated, estimates, poses, conditions) -> None:
+    """Fill each env's tally from what the steps of a batch counted (see :func:`run_batched_episodes`)."""
+    if counted:
+        envs, clipped, feature_errors = (np.concatenate(values) for values in (counted, clipped, feature_errors))
+        for index, tally in enumerate(tallies):
+            mine = envs == index
+            tally.steps = int(mine.sum())
+            tally.clipped_steps = int(clipped[mine].sum())
+            tally.feature_errors = feature_errors[mine].tolist()
+    if estimated:
+        envs, estimates, poses, conditions = (
+            np.concatenate(values) for values in (estimated, estimates, poses, conditions)
+        )
+        for index, tally in enumerate(tallies):
+            mine = envs == index
+            tally.estimates, tally.poses = list(estimates[mine]), list(poses[mine])
+            tally.move_conditions = conditions[mine].tolist()
+
+
+class _EnvLog:
+    """One env's view of a :class:`~vs_gym.metrics.BatchEpisodeRecorder`, as :meth:`_Tally.result` reads a recorder."""
+
+    def __init__(self, recorder, index: int):
+        self.recorder, self.index = recorder, index
+
+    def log(self):
+        return self.recorder.log(self.index)
 
 
 def check_law(law: str) -> str:
