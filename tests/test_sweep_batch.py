@@ -58,8 +58,9 @@ def test_compare_batched_gives_the_records_of_single_episodes(monkeypatch, tmp_p
 
 
 @needs_batches
-def test_a_partly_finished_cell_reruns_only_its_missing_seeds(tmp_path):
-    settings = {"agents": ("RLS",), "points": (2,), "noise": ("0",), "trajectories": 1}
+@pytest.mark.parametrize("agent", ["RLS", "KALMAN"])  # KALMAN: the missing seeds' own measured noise
+def test_a_partly_finished_cell_reruns_only_its_missing_seeds(tmp_path, agent):
+    settings = {"agents": (agent,), "points": (2,), "noise": ("0.5",), "trajectories": 1}
     compare(CompareConfig(**settings, seeds=(0, 2)), out=tmp_path, jobs=1, figures=False)
     config = CompareConfig(**settings, seeds=4)
     store = comparison.ResultStore(tmp_path)
