@@ -200,7 +200,7 @@ def test_a_batch_of_seeds_with_their_own_measurements_gives_the_single_runs(name
 
 
 @needs_batches
-def test_the_jacobian_error_columns_are_those_of_the_truth_read_at_every_step():
+def test_the_jacobian_error_columns_are_those_of_the_truth_read_at_every_step(monkeypatch):
     """The harness computes the true Jacobians after the episode; the reference reads them step by step."""
 
     class TruthEveryStep(Recording):
@@ -216,11 +216,17 @@ def test_the_jacobian_error_columns_are_those_of_the_truth_read_at_every_step():
                 self.errors.append(float(np.linalg.norm(estimate - truth) / np.linalg.norm(truth)))
             return result
 
-    for name in ("RLS", "3LAST", "FUNDMAT"):
-        env = harness.make_env(4, "0.5", n_trajectories=3)
+    summarised = []
+    summary = harness.jacobian_summary
+    monkeypatch.setattr(
+        harness, "jacobian_summary", lambda errors, conditions: summarised.append(errors) or summary(errors, conditions)
+    )
+    for name, points in (("RLS", 2), ("3LAST", 3), ("FUNDMAT", 4), ("KALMAN", 5)):
+        env = harness.make_env(points, "0.5", n_trajectories=3)
         agent = TruthEveryStep(harness.make_agent(name, env, seed=2), env)
         record = harness.run_episode(env, agent, 2)
         assert len(agent.errors) > 50
+        assert summarised[-1] == agent.errors  # every step's error, to the bit
         assert record["jacobian_error_median"] == float(np.median(agent.errors))
         assert record["jacobian_error_p95"] == float(np.percentile(agent.errors, 95))
 

@@ -389,6 +389,12 @@ def run_episode(
     return tally.result(recorder, unwrapped, runaway_feature_error_px, predict_time, env_time)
 
 
+def _rows_in_memory_order(rows: np.ndarray) -> np.ndarray:
+    """Each row of ``rows`` (T, ...) flattened as ``row.ravel(order="K")`` flattens it: (T, size)."""
+    axes = sorted(range(1, rows.ndim), key=lambda axis: -abs(rows.strides[axis]))
+    return np.transpose(rows, (0, *axes)).reshape(len(rows), -1)
+
+
 class _Tally:
     """What one episode counts as it goes (the one scoring of a run, single or in a batch)."""
 
@@ -413,14 +419,16 @@ class _Tally:
     def jacobian_errors(self, rig) -> list[float]:
         """``||J_hat - J||_F / ||J||_F`` of every estimate, ``J`` the rig's true Jacobian at its pose.
 
-        ``rig.jacobian_many`` gives each row exactly ``rig.jacobian`` of that pose, and
-        ``np.vecdot`` of a flattened row is the ``dot`` that ``np.linalg.norm`` takes of it, so
-        the errors are bit for bit those of a per-step ``norm(estimate - truth) / norm(truth)``.
+        ``rig.jacobian_many`` gives each row exactly ``rig.jacobian`` of that pose, and each
+        norm is the ``dot`` of the row flattened in its memory order, as ``np.linalg.norm``
+        takes it of one step's arrays (``ravel(order="K")``; another order rounds differently),
+        so the errors are bit for bit those of a per-step ``norm(estimate - truth) / norm(truth)``.
         """
         if not self.estimates:
             return []
-        truths = rig.jacobian_many(np.array(self.poses)).reshape(len(self.poses), -1)
-        differences = np.array(self.estimates).reshape(len(self.poses), -1) - truths
+        truths = rig.jacobian_many(np.array(self.poses))
+        differences = _rows_in_memory_order(np.array(self.estimates) - truths)
+        truths = _rows_in_memory_order(truths)
         errors = np.sqrt(np.vecdot(differences, differences)) / np.sqrt(np.vecdot(truths, truths))
         return errors.tolist()
 
