@@ -133,6 +133,21 @@ def test_the_task_status_of_one_env_and_of_a_batch_agree(task):
             )
 
 
+@pytest.mark.parametrize(
+    "task", [TrackingTask(2, 5, 3), TrackingTask(1, 2, 0), PositioningTask(1.5)], ids=["tracking", "no-warmup", "pos"]
+)
+def test_the_task_status_of_a_batch_in_step_is_its_status_many(task):
+    errors = np.linspace(0.2, 3.0, 7)
+    for step in range(0, 20):
+        terminated, entries = task.status_in_step(step, errors)
+        expected_terminated, expected = task.status_many(np.full(len(errors), step), errors)
+        np.testing.assert_array_equal(terminated, expected_terminated)
+        assert terminated.dtype == np.bool_ and set(entries) == set(expected)
+        for key, value in expected.items():
+            np.testing.assert_array_equal(entries[key], value)
+            assert entries[key].dtype == value.dtype, key
+
+
 def test_tasks_and_sensors_are_registries_whose_classes_check_their_options():
     assert {"tracking", "positioning"} <= set(available_tasks())
     assert make_task("tracking(n_trajectories=2,warmup_steps=0)").episode_length == 60

@@ -61,6 +61,14 @@ class Task:
         """:meth:`status` of a batch: ``terminated`` (N,) bool and the task's entries as arrays (N,)."""
         raise NotImplementedError
 
+    def status_in_step(self, step_index: int, feature_error: np.ndarray) -> tuple[np.ndarray, dict]:
+        """:meth:`status_many` of a batch whose envs are all at step ``step_index`` (the vector env's usual case).
+
+        A task whose status does not depend on the feature error may compute it once and
+        broadcast it (:class:`TrackingTask` does); this default calls :meth:`status_many`.
+        """
+        return self.status_many(np.full(len(feature_error), step_index), feature_error)
+
 
 #: The tracking task's phases as an object array, indexed by "tracking?" (a gather is cheaper than np.where).
 _TRACKING_PHASES = np.array(["warmup", "tracking"], dtype=object)
@@ -146,6 +154,20 @@ class TrackingTask(Task):
             "reference": reference,
         }
         return step_index >= self._episode_length, entries
+
+    def status_in_step(self, step_index, feature_error):
+        # The status depends on the step only: one env's, broadcast (a test checks it against status_many).
+        info: dict = {}
+        terminated = self.status(step_index, 0.0, info)
+        n = len(feature_error)
+        phase = np.empty(n, dtype=object)
+        phase.fill(info["phase"])  # (np.full of an object costs several times more)
+        entries = {
+            "phase": phase,
+            "trajectory": np.full(n, info["trajectory"]),
+            "reference": np.full(n, info["reference"]),
+        }
+        return np.full(n, terminated), entries
 
 
 class PositioningTask(Task):

@@ -106,18 +106,19 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._q = np.zeros((n, 3))
         self._lower, self._upper = self.rig.stage.lower_array, self.rig.stage.upper_array
         self._step_index = np.zeros(n, dtype=np.int64)
-        self._elapsed = np.zeros(n, dtype=np.int64)
         # Per-episode arrays are stored row (reference or drawn measurement) first, env second,
-        # so that a step of envs in step reads one contiguous block instead of N scattered rows.
+        # so that a step of envs in step reads one contiguous block instead of N scattered rows;
+        # the pairs (shown / before the added noise; detection error / plus the added noise) as
+        # two (N, m) blocks, so that the observation's arrays are contiguous.
         n_references = self.task.n_references
-        self._desired_pairs = np.zeros((n_references, n, 2 * m))
+        self._desired_pairs = np.zeros((n_references, 2, n, m))
         self._desired_joints = np.zeros((n_references, n, 3))
         #: The last reference row: every episode of the task has ``n_references`` references.
         self._last_row = n_references - 1
         self._chunk = self.measurement.chunk_length(self.task.measurements_per_chunk)
         self._additive = self.measurement.sensor.additive
         self._added_noise = None if self._additive else np.zeros((self._chunk, n, m))
-        self._pixel_errors = np.zeros((self._chunk, n, 2 * m)) if self._additive else None
+        self._pixel_errors = np.zeros((self._chunk, 2, n, m)) if self._additive else None
         self._surely_visible = np.zeros((self._chunk, n), dtype=bool)
         self._sensor_draws: list | None = None if self._additive else [None] * n
         self._draw_row = np.full(n, self._chunk, dtype=np.int64)
@@ -162,7 +163,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         """
         steps = check_integer("steps", steps, low=0)
         rows = np.minimum(self._step_index + steps, self._last_row)
-        return self._desired_pairs[rows, self._envs, : self._m]
+        return self._desired_pairs[rows, 0, self._envs]
 
     def calibrate(self, n_poses: int = 30, seed: int | None = None, index: int = 0):
         """Weak calibration of env ``index`` (:meth:`StereoServoEnv.calibrate`); every env shares the rig."""
@@ -250,7 +251,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         # np.clip's values, through the two ufuncs (np.clip's Python layer costs more than both).
         clipped = np.maximum(commands, -1.0)
         np.minimum(clipped, 1.0, out=clipped)
-        step_clipped = (clipped != commands).any(axis=1)
+        step_clipped = _any_joint(clipped != commands)
         if self._delay:
             stepping = ~resetting
             applied = self._pending[:, self._pending_head].copy()
@@ -263,37 +264,37 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         target += previous
         q = np.maximum(target, self._lower)
         np.minimum(q, self._upper, out=q)
-        at_joint_limit = (q != target).any(axis=1)
+        at_joint_limit = _any_joint(q != target)
         move = np.subtract(q, previous, out=target)
         if any_resetting:
             q[resetting] = previous[resetting]
             stepping = ~resetting
             self._step_index += stepping
-            self._elapsed += stepping
             self._common_step = None  # set again by the reset below if every env resets
         else:
             self._step_index += 1
-            self._elapsed += 1
             if self._common_step is not None:
                 self._common_step += 1
         self._q = q
         detected, features, visible = self._measure(self._envs)
         if self._common_step is not None:
             row = min(self._common_step, self._last_row)
-            pairs = self._desired_pairs[row].copy()
+            desired, desired_detected = self._desired_pairs[row].copy()
             joints = self._desired_joints[row].copy()
         else:
             rows = np.minimum(self._step_index, self._last_row)
-            pairs = self._desired_pairs[rows, self._envs]
+            desired, desired_detected = (
+                self._desired_pairs[rows, 0, self._envs],
+                self._desired_pairs[rows, 1, self._envs],
+            )
             joints = self._desired_joints[rows, self._envs]
-        desired, desired_detected = pairs[:, : self._m], pairs[:, self._m :]
         feature_error = self._feature_errors(desired, features)
         terminated, info = self._info(
             move, step_clipped, at_joint_limit, feature_error, detected, desired_detected, joints, visible
         )
         reward = np.negative(feature_error)
         truncated = (
-            self._elapsed >= self.max_episode_steps
+            self._step_index >= self.max_episode_steps
             if self.max_episode_steps is not None
             else np.zeros(self.num_envs, dtype=bool)
         )
@@ -326,7 +327,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         from vs_gym.rendering import draw_stereo_views
 
         row = min(int(self._step_index[0]), self._last_row)
-        return draw_stereo_views(self.rig, self._features[0], self._desired_pairs[row, 0, : self._m], self._path)
+        return draw_stereo_views(self.rig, self._features[0], self._desired_pairs[row, 0, 0], self._path)
 
     # --- internals ----------------------------------------------------------------------------
     def _reset_envs(self, indices: np.ndarray):
@@ -337,11 +338,10 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             start, joints, pairs, self._detection_rngs[index], self._noise_rngs[index] = self.env._begin_episode(
                 self._np_randoms[index]
             )
-            self._desired_joints[:, index], self._desired_pairs[:, index] = joints, pairs
+            self._desired_joints[:, index], self._desired_pairs[:, :, index] = joints, pairs.reshape(-1, 2, m)
             self._q[index] = start
             self._draw_row[index] = self._chunk
         self._step_index[indices] = 0
-        self._elapsed[indices] = 0
         every = len(indices) == self.num_envs
         # Envs reset together are in step until one of them resets alone.
         self._common_step = 0 if every else None
@@ -349,8 +349,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         if self._delay:
             self._pending[indices] = 0.0
         detected, features, visible = self._measure(indices)
-        pairs = self._desired_pairs[0, indices]
-        desired, desired_detected = pairs[:, :m], pairs[:, m:]
+        desired, desired_detected = self._desired_pairs[0, 0, indices], self._desired_pairs[0, 1, indices]
         feature_error = self._feature_errors(desired, features)
         # A reset's info has no termination entry (the single env ignores an invisible start too).
         _, info = self._info(
@@ -397,15 +396,16 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
                 self._draw(exhausted)
             rows = self._draw_row[indices]
             self._draw_row[indices] += 1
-        m = self._m
         q = self._q if every else self._q[indices]
         if self._additive:
             # Both measurements in one sum: the projections broadcast against [detection error,
             # detection error + added noise] (the single env's one sum, row by row).
             projected = self.rig.features_at_each(q, out=self._projected if every else None)
-            errors = self._pixel_errors[row] if rows is None else self._pixel_errors[rows, indices]
-            both = np.add(projected[:, None, :], errors.reshape(len(q), 2, m)).reshape(len(q), 2 * m)
-            detected, features = both[:, :m], both[:, m:]
+            if rows is None:
+                errors = self._pixel_errors[row]
+            else:
+                errors = np.stack((self._pixel_errors[rows, 0, indices], self._pixel_errors[rows, 1, indices]))
+            detected, features = np.add(projected, errors)
             surely = self._surely_visible[row] if rows is None else self._surely_visible[rows, indices]
             if surely.all():
                 return detected, features, None
@@ -431,7 +431,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         for index in indices.tolist():
             draws = self.measurement.draw(self._detection_rngs[index], self._noise_rngs[index], self._chunk)
             if self._additive:
-                self._pixel_errors[:, index], self._surely_visible[:, index] = draws.pixel_errors, draws.surely_visible
+                self._pixel_errors[:, :, index] = draws.pixel_errors.reshape(self._chunk, 2, self._m)
+                self._surely_visible[:, index] = draws.surely_visible
             else:
                 self._added_noise[:, index] = draws.added_noise
                 self._sensor_draws[index] = draws.sensor_draws
@@ -462,9 +463,12 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         joint_error = difference[:, 0] + difference[:, 1]
         joint_error += difference[:, 2]
         np.sqrt(joint_error, out=joint_error)
-        terminated, entries = self.task.status_many(
-            self._step_index.copy() if every else self._step_index[indices], feature_error
-        )
+        if every and self._common_step is not None:
+            terminated, entries = self.task.status_in_step(self._common_step, feature_error)
+        else:
+            terminated, entries = self.task.status_many(
+                self._step_index.copy() if every else self._step_index[indices], feature_error
+            )
         terminated = np.array(terminated, dtype=bool)  # a copy: the task may return one of its entries
         info = {
             "desired_joints": desired_joints,
@@ -488,6 +492,13 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             if key[0] != "_" and f"_{key}" not in info:
                 info[f"_{key}"] = mask
         return terminated, info
+
+
+def _any_joint(flags: np.ndarray) -> np.ndarray:
+    """Per env, whether any of its three joints' ``flags`` (N, 3) is set (cheaper than ``any(axis=1)``)."""
+    result = flags[:, 0] | flags[:, 1]
+    result |= flags[:, 2]
+    return result
 
 
 def _expand_info(info: dict, indices: np.ndarray, n: int) -> dict:
