@@ -139,7 +139,7 @@ def residual_run(request, tmp_path_factory):
 def test_a_residual_run_reloads_as_the_whole_agent_with_identical_actions(residual_run):
     config, model, venv, path = residual_run
     saved = agents.sb3_agent.describe_run(path)["residual"]
-    assert saved == {"base": "KALMAN", "base_name": "KALMAN", "base_options": {}, "scale": 0.5}
+    assert saved == {"base": "KALMAN", "base_name": "KALMAN", "base_options": {}, "scale": 0.5, "penalty": 0.0}
     env = tiny_env(0.5)
     context = agents.AgentContext.from_env(env, seed=0)
     # In memory: the trained model and a snapshot of its statistics on a base built for this env.

@@ -11,6 +11,13 @@ does at scoring time. It lives in the experiment layer because it joins an env a
 The base's exploration (its first moves, before it has an estimate) is played inside
 ``reset``: the learner's first observation is the first step where its residual acts. Those
 few steps' rewards are not the learner's (they are left out of its return).
+
+The learner's reward is the env's (minus the mean centroid error, px, per step; exit penalty as
+in :class:`~vs_gym.wrappers.ServoingObservation`) minus, with ``penalty > 0``
+(``vs-gym train --residual-penalty``), ``penalty * mean(r ** 2)`` per step, ``r`` the learner's
+action in [-1, 1] (a full-size residual on every joint costs ``penalty`` px per step): "no
+correction" is then the default a residual must earn its way out of. Only the learner's reward
+changes; the episode, its end and the scores (Index 2, Index 0) do not.
 """
 
 from __future__ import annotations
@@ -22,6 +29,9 @@ from agents.base import ServoAgent
 from agents.residual import DEFAULT_RESIDUAL_SCALE, residual_observation
 from vs_gym.validation import check_number
 from vs_gym.wrappers import DEFAULT_EXIT_PENALTY_STEPS, DEFAULT_FEATURE_SCALE, ServoingObservation
+
+#: Default penalty on the residual's size in the learner's reward (px per step; 0: none).
+DEFAULT_RESIDUAL_PENALTY = 0.0
 
 #: Resets a reset may take when the base's exploration ends the episode (a dot lost while exploring).
 MAX_EXPLORATION_RESETS = 10
@@ -40,6 +50,9 @@ class ResidualTask(ServoingObservation):
         Size of the residual, a fraction of the joint step limit (> 0).
     feature_scale, exit_penalty_steps : float
         As in :class:`vs_gym.wrappers.ServoingObservation`.
+    penalty : float
+        Penalty on the residual's size (px per step for a full-size residual on every joint,
+        >= 0): the reward is the env's minus ``penalty * mean(r ** 2)``. Default 0 (none).
 
     Attributes
     ----------
@@ -54,12 +67,14 @@ class ResidualTask(ServoingObservation):
         scale: float = DEFAULT_RESIDUAL_SCALE,
         feature_scale: float = DEFAULT_FEATURE_SCALE,
         exit_penalty_steps: float = DEFAULT_EXIT_PENALTY_STEPS,
+        penalty: float = DEFAULT_RESIDUAL_PENALTY,
     ):
         super().__init__(env, feature_scale, exit_penalty_steps)
         if not isinstance(base, ServoAgent) or base.privileged:
             raise ValueError(f"base must be a non-privileged classical agent, got {base!r}")
         self.base = base
         self.scale = check_number("scale", scale, low=0, low_open=True)
+        self.penalty = check_number("penalty", penalty, low=0, unit="px per step")
         n_joints = len(base.joint_step_limit)
         n_features = env.unwrapped.rig.n_features
         bound = np.concatenate(
@@ -90,7 +105,10 @@ class ResidualTask(ServoingObservation):
             return super().step(self.base_action)
         residual = np.clip(np.asarray(action, dtype=np.float32).reshape(-1), -1.0, 1.0)
         combined = np.clip(self.base_action + np.float32(self.scale) * residual, -1.0, 1.0).astype(np.float32)
-        return super().step(combined)
+        observation, reward, terminated, truncated, info = super().step(combined)
+        if self.penalty:
+            reward = float(reward) - self.penalty * float(np.mean(np.square(residual, dtype=np.float64)))
+        return observation, reward, terminated, truncated, info
 
     def _transform(self, observation) -> np.ndarray:
         flat = super()._transform(observation)

@@ -42,6 +42,9 @@ from vs_gym.wrappers import DEFAULT_EXIT_PENALTY_STEPS, DEFAULT_FEATURE_SCALE, S
 #: Algorithms that learn from on-policy rollouts: they train on native vector envs (:func:`uses_native_vec_env`).
 ON_POLICY_ALGORITHMS = ("ppo",)
 
+#: Seconds between two samples of the load average while training (``training.load_average``).
+LOAD_SAMPLE_INTERVAL_S = 30.0
+
 #: Where the per-algorithm hyperparameter files live.
 HYPERPARAMS_DIR = Path(__file__).parent / "hyperparams"
 
@@ -74,6 +77,7 @@ OPTION_NAMES = {
     "torch_threads": "--torch-threads",
     "residual_on": "--residual-on",
     "residual_scale": "--residual-scale",
+    "residual_penalty": "--residual-penalty",
     "out": "--out",
     "hyperparams": "--hyperparams",
 }
@@ -144,6 +148,12 @@ class TrainConfig:
         that rig would have, ``AgentContext.from_env(env, seed=env seed)``. None: a plain policy.
     residual_scale : float
         Size of the residual, a fraction of the joint step limit (> 0); residual runs only.
+    residual_penalty : float
+        Penalty on the residual's size in the learner's reward, px per step for a full-size
+        residual on every joint (>= 0; residual runs only; default 0, none): the reward is the
+        env's (minus the mean centroid error, px, per step) minus ``residual_penalty *
+        mean(r ** 2)``, ``r`` the learner's action in [-1, 1]
+        (:class:`agents.experiments.residual_task.ResidualTask`). Scores do not change.
     out : str
         Run directory.
     hyperparams : dict
@@ -169,6 +179,7 @@ class TrainConfig:
     torch_threads: int = 1
     residual_on: str | None = None
     residual_scale: float = DEFAULT_RESIDUAL_SCALE
+    residual_penalty: float = 0.0
     out: str = "rl_runs/run"
     hyperparams: dict = field(default_factory=dict)
 
@@ -296,6 +307,12 @@ def check_config(config: TrainConfig, names: dict | None = None) -> dict:
         except ValueError as error:
             raise ValueError(f"{names['residual_on']}: {error}") from None
     check_number(names["residual_scale"], config.residual_scale, low=0, low_open=True)
+    check_number(names["residual_penalty"], config.residual_penalty, low=0, unit="px per step")
+    if config.residual_penalty and config.residual_on is None:
+        raise ValueError(
+            f"{names['residual_penalty']} penalises a residual's size: it needs {names['residual_on']} "
+            f"(got {config.residual_penalty!r} for a plain policy)"
+        )
     if not isinstance(config.hyperparams, dict):
         raise ValueError(f"{names['hyperparams']} must be a mapping of KEY to value, got {config.hyperparams!r}")
     valid_keys = hyperparameter_keys(config.algo)
@@ -412,7 +429,9 @@ def residual_task(config: TrainConfig, env, seed: int):
     from agents.experiments.residual_task import ResidualTask
 
     base = agents.make(config.residual_on, context=agents.AgentContext.from_env(env, seed=seed))
-    return ResidualTask(env, base, config.residual_scale, config.feature_scale, config.exit_penalty_steps)
+    return ResidualTask(
+        env, base, config.residual_scale, config.feature_scale, config.exit_penalty_steps, config.residual_penalty
+    )
 
 
 def zero_output_layer(model) -> None:
@@ -476,8 +495,9 @@ def progress_callback(
     :data:`agents.experiments.progress.PLAIN_INTERVAL_S`). ``total_timesteps`` must be the steps SB3
     will run (:func:`planned_timesteps`), so the count never reads past its total. It writes
     ``start_message`` once when training starts, measures ``steps_per_second`` and ``elapsed``
-    (s) for the saved configuration, and stops training after ``time_limit_s`` (s) or as soon as
-    ``should_stop()`` is true.
+    (s) for the saved configuration, samples the 1-min load average every
+    :data:`LOAD_SAMPLE_INTERVAL_S` (``load_samples``, with one at the start and one at the end),
+    and stops training after ``time_limit_s`` (s) or as soon as ``should_stop()`` is true.
     """
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -494,20 +514,31 @@ def progress_callback(
             if start_message:
                 self.stream.write(start_message + "\n")
                 self.stream.flush()
-            self.start_time = self.last_draw = self.last_log = time.perf_counter()
+            self.start_time = self.last_draw = self.last_log = self.last_load = time.perf_counter()
             self.start_steps = self.shown_steps = self.num_timesteps
             self.elapsed = self.steps_per_second = 0.0
+            self.load_samples = []
+            self._sample_load()
+
+        def _sample_load(self):
+            sample = load_average()
+            if sample is not None:
+                self.load_samples.append(sample[0])
 
         def _on_step(self) -> bool:
             now = time.perf_counter()
             if now - self.last_draw >= 1.0:
                 self.last_draw = now
                 self._show(now, log=now - self.last_log >= interval)
+                if now - self.last_load >= LOAD_SAMPLE_INTERVAL_S:
+                    self.last_load = now
+                    self._sample_load()
             if should_stop is not None and should_stop():
                 return False
             return time_limit_s is None or now - self.start_time < time_limit_s
 
         def _on_training_end(self):
+            self._sample_load()
             self._show(time.perf_counter(), log=True)
             self.bar.close()
 
@@ -567,13 +598,114 @@ def save_run(directory: Path, model, venv, config: dict) -> None:
 
 
 def residual_record(config: TrainConfig) -> dict:
-    """What a residual run saves about its base: ``base`` (the spec), ``base_name``, ``base_options``, ``scale``."""
+    """What a residual run saves about its base.
+
+    ``base`` (the spec), ``base_name``, ``base_options``, ``scale`` and ``penalty`` (of the reward).
+    """
     name, options = base_spec_options(config.residual_on)
     return {
         "base": config.residual_on.strip(),
         "base_name": name,
         "base_options": options,
         "scale": config.residual_scale,
+        "penalty": config.residual_penalty,
+    }
+
+
+def training_seeds(config: TrainConfig, n_envs: int) -> list[int]:
+    """The seeds of the training envs: env ``i`` is reset first with ``seed + i`` (SB3's ``VecEnv.seed``).
+
+    Later episodes continue each env's random stream. A residual run's base calibrates with the
+    same seed (:func:`residual_task`).
+    """
+    return [int(config.seed) + index for index in range(n_envs)]
+
+
+def evaluation_seeds(config: TrainConfig) -> list[int]:
+    """The seeds the run evaluated on while training (none without evaluation).
+
+    SB3's ``EvalCallback`` steps one env per noise level, env ``i`` seeded ``eval_seed + i``;
+    the learning curve (:mod:`agents.experiments.learning_curve`) runs episode ``k`` of each
+    noise level with seed ``eval_seed + k``.
+    """
+    if config.eval_freq <= 0:
+        return []
+    eval_seed = config.seed + 1000 if config.eval_seed is None else config.eval_seed
+    return [int(eval_seed) + index for index in range(max(len(config.noise), config.eval_episodes))]
+
+
+def load_average():
+    """The 1, 5 and 15 min load averages (``os.getloadavg``), or None where the system has none."""
+    try:
+        return [round(value, 2) for value in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
+
+
+def code_record() -> dict:
+    """The code a run trained with: vs-gym's version and, in a git checkout, the commit and whether it had edits."""
+    import subprocess
+
+    import vs_gym
+
+    record = {"vs_gym": getattr(vs_gym, "__version__", None), "commit": None, "modified": None}
+    where = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        )
+        status = subprocess.run(
+            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=10,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return record
+    if commit.returncode == 0:
+        record["commit"] = commit.stdout.strip()
+        record["modified"] = bool(status.stdout.strip()) if status.returncode == 0 else None
+    return record
+
+
+def machine_record(torch_threads: int | None = None) -> dict:
+    """The machine a run trained on: CPU model, cores, memory, torch threads, versions, load now.
+
+    Read cheaply (``/proc/cpuinfo``, ``/proc/meminfo``, ``os``); what cannot be read is None.
+    ``usable_cores`` is the CPU affinity of this process (what a container grants), which may
+    be fewer than ``logical_cores``.
+    """
+    import platform
+
+    def first_field(path: str, key: str):
+        try:
+            with open(path) as stream:
+                for line in stream:
+                    name, _, value = line.partition(":")
+                    if name.strip() == key:
+                        return value.strip()
+        except OSError:
+            return None
+        return None
+
+    memory = first_field("/proc/meminfo", "MemTotal")  # "24576000 kB"
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        usable = None
+    versions = {"python": platform.python_version()}
+    for module in ("torch", "stable_baselines3", "numpy"):
+        try:
+            versions[module] = str(__import__(module).__version__)
+        except ImportError:
+            versions[module] = None
+    return {
+        "cpu_model": first_field("/proc/cpuinfo", "model name") or platform.processor() or None,
+        "logical_cores": os.cpu_count(),
+        "usable_cores": usable,
+        "memory_gb": round(int(memory.split()[0]) / 1024**2, 1) if memory else None,
+        "torch_threads": torch_threads,
+        "platform": platform.platform(),
+        "versions": versions,
+        "load_average_start": load_average(),
     }
 
 
@@ -635,6 +767,10 @@ def fit(config: TrainConfig):
         "hyperparams": hyperparams,
         "observation": venv.get_attr("observation_options")[0],
         "residual": None if config.residual_on is None else residual_record(config),
+        # Provenance for honest scoring: the leaderboard refuses these seeds (agents.experiments.leaderboard).
+        "seeds": {"training": training_seeds(config, n_envs), "evaluation": evaluation_seeds(config)},
+        "machine": machine_record(torch.get_num_threads()),
+        "code": code_record(),
     }
 
     callbacks = []
@@ -675,7 +811,9 @@ def fit(config: TrainConfig):
         callbacks.append(progress)
         model.learn(total_timesteps=timesteps, callback=CallbackList(callbacks))
         saved["interrupted"] = interrupt.requested
+        loads = progress.load_samples
         saved["training"] = {
+            "time_limit_minutes": config.time_limit_minutes,
             "elapsed_seconds": round(float(progress.elapsed), 1),
             "env_steps_per_second": round(float(progress.steps_per_second), 1),
             "trained_timesteps": int(model.num_timesteps),
@@ -685,6 +823,15 @@ def fit(config: TrainConfig):
                 if eval_callback is not None and eval_callback.evaluations_timesteps
                 else None
             ),
+            "load_average": {
+                "start": list(saved["machine"]["load_average_start"] or []) or None,
+                "end": load_average(),
+                "min_1min": min(loads) if loads else None,
+                "mean_1min": round(sum(loads) / len(loads), 2) if loads else None,
+                "max_1min": max(loads) if loads else None,
+                "samples": len(loads),
+                "interval_s": LOAD_SAMPLE_INTERVAL_S,
+            },
         }
         save_run(out, model, venv, saved)
     if saved["interrupted"]:
@@ -731,6 +878,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=defaults.residual_scale,
         help="residual size, a fraction of the joint step limit (default %(default)s)",
+    )
+    parser.add_argument(
+        "--residual-penalty",
+        type=float,
+        default=defaults.residual_penalty,
+        metavar="PX",
+        help="subtract PX * mean(residual**2) from the learner's reward per step (residual in [-1, 1]; "
+        "the env's reward is minus the mean centroid error, px; default %(default)s: none)",
     )
     parser.add_argument("--out", default=defaults.out, help="run directory (new or empty)")
     parser.add_argument(
@@ -783,6 +938,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         torch_threads=args.torch_threads,
         residual_on=getattr(args, "residual_on", None),
         residual_scale=getattr(args, "residual_scale", DEFAULT_RESIDUAL_SCALE),
+        residual_penalty=getattr(args, "residual_penalty", 0.0),
         out=args.out,
         hyperparams=overrides,
     )
