@@ -285,13 +285,148 @@ def check_env_matches(description: dict, env) -> None:
             f"({description['features']} features); this env has {rig.n_features // 4} points "
             f"({rig.n_features} features): score it at {description['points']} points"
         )
+    mismatch = stage_mismatch(description, rig.stage.lower_array, rig.stage.upper_array)
+    if mismatch is not None:
+        raise ValueError(f"the SB3 run {description['run']!r} was trained with {mismatch}")
+
+
+def stage_mismatch(description: dict, lower, upper) -> str | None:
+    """How a stage's joint ranges differ from those the described run's policy observes, or None if they agree.
+
+    The policy's observation scales the joints by the ranges it was trained with
+    (``observation: {joint_lower, joint_upper}``), so it cannot drive another stage. An
+    rl-zoo3 run records no ranges: it takes the env's, and nothing is refused.
+
+    Parameters
+    ----------
+    description : dict
+        :func:`describe_run`'s.
+    lower, upper : array_like, shape (3,)
+        The stage's joint ranges (mm, deg, deg).
+    """
     observation = description.get("observation") or {}
-    for key, value in (("joint_lower", rig.stage.lower_array), ("joint_upper", rig.stage.upper_array)):
+    for key, value in (("joint_lower", lower), ("joint_upper", upper)):
+        value = np.asarray(value, dtype=float)
         if key in observation and not np.allclose(observation[key], value):
-            raise ValueError(
-                f"the SB3 run {description['run']!r} was trained with {key} {observation[key]} (mm, deg, deg); "
-                f"this env's stage has {value.tolist()}"
-            )
+            return f"{key} {observation[key]} (mm, deg, deg); this stage has {value.tolist()}"
+    return None
+
+
+#: What provenance shows for a fact a saved run does not record.
+UNKNOWN = "unknown"
+
+
+def _seed_list(values) -> list[int] | None:
+    try:
+        return [int(value) for value in values]
+    except (TypeError, ValueError):
+        return None
+
+
+def run_provenance(description: dict) -> dict:
+    """Where a saved run's policy comes from: its seeds, its budget, the machine; read without torch.
+
+    For honest scoring (the leaderboard refuses a scoring seed the run trained or evaluated
+    on): what the run's configuration records, and for older runs what follows from it, never
+    a guess. ``vs-gym train`` records ``seeds``, ``machine`` and the load average since issue 12
+    was finished; for a run saved before, the seeds follow from the recorded ``seed``,
+    ``n_envs``, ``eval_seed``, ``eval_freq`` and ``eval_episodes`` by the rule training has
+    always used (env ``i`` seeded ``seed + i``, evaluation env ``i`` ``eval_seed + i``, learning
+    curve episode ``k`` ``eval_seed + k``), and the machine is unknown. An rl-zoo3 run seeds its
+    ``n_envs`` training envs and ``n_eval_envs`` evaluation envs ``seed + i`` alike (its
+    ``make_vec_env(seed=...)``). A ``best/`` checkpoint takes the training record of the run it
+    belongs to (its parent directory).
+
+    Parameters
+    ----------
+    description : dict
+        :func:`describe_run`'s.
+
+    Returns
+    -------
+    dict
+        ``training_seeds`` and ``evaluation_seeds`` (lists of int, or None when unknown),
+        ``seeds_source`` (``"recorded"``, ``"derived"`` or ``"unknown"``), ``time_limit_minutes``
+        (the wall-clock budget, None for none or unknown), ``elapsed_seconds``,
+        ``trained_timesteps``, ``env_steps_per_second`` (of the whole run, None if unknown),
+        ``checkpoint_timesteps`` (a ``best/`` checkpoint's steps, else None), ``interrupted``,
+        ``machine`` (the recorded ``machine`` mapping or None), ``torch_threads`` and
+        ``load_average`` (the recorded ``training.load_average`` mapping or None).
+    """
+    config = description.get("config") or {}
+    if description.get("format") == "rl-zoo3":
+        return _zoo_provenance(description)
+    run_dir = Path(description["run"])
+    training = config.get("training") or {}
+    checkpoint = config.get("best_timesteps")
+    if not training and run_dir.name == "best" and (run_dir.parent / CONFIG_FILE).is_file():
+        try:
+            training = _read_yaml(run_dir.parent / CONFIG_FILE).get("training") or {}
+        except ValueError:
+            training = {}
+    seeds = config.get("seeds")
+    if isinstance(seeds, dict):
+        training_seeds, evaluation_seeds = _seed_list(seeds.get("training")), _seed_list(seeds.get("evaluation"))
+        source = "recorded"
+    else:
+        training_seeds, evaluation_seeds = _derived_seeds(config)
+        source = "derived" if training_seeds is not None else UNKNOWN
+    time_limit = training.get("time_limit_minutes", config.get("time_limit_minutes"))
+    return {
+        "training_seeds": training_seeds,
+        "evaluation_seeds": evaluation_seeds,
+        "seeds_source": source,
+        "time_limit_minutes": time_limit,
+        "elapsed_seconds": training.get("elapsed_seconds"),
+        "trained_timesteps": training.get("trained_timesteps"),
+        "env_steps_per_second": training.get("env_steps_per_second"),
+        "checkpoint_timesteps": checkpoint,
+        "interrupted": bool(config.get("interrupted", False)),
+        "machine": config.get("machine") if isinstance(config.get("machine"), dict) else None,
+        "torch_threads": config.get("torch_threads"),
+        "load_average": training.get("load_average") if isinstance(training.get("load_average"), dict) else None,
+    }
+
+
+def _derived_seeds(config: dict):
+    """``(training, evaluation)`` seeds of a ``vs-gym train`` run saved before they were recorded (None: unknown)."""
+    try:
+        seed = int(config["seed"])
+        n_envs = int((config.get("hyperparams") or {})["n_envs"])
+        eval_freq = int(config["eval_freq"])
+        eval_seed = config.get("eval_seed")
+        eval_seed = seed + 1000 if eval_seed is None else int(eval_seed)
+        n_eval = max(len(config["noise"]), int(config["eval_episodes"]))
+    except (KeyError, TypeError, ValueError):
+        return None, None
+    return [seed + index for index in range(n_envs)], ([eval_seed + k for k in range(n_eval)] if eval_freq > 0 else [])
+
+
+def _zoo_provenance(description: dict) -> dict:
+    arguments = (description.get("config") or {}).get("args") or {}
+    hyperparams = (description.get("config") or {}).get("hyperparams") or {}
+    training_seeds = evaluation_seeds = None
+    try:
+        seed = int(arguments["seed"])
+        training_seeds = [seed + index for index in range(int(hyperparams.get("n_envs", 1)))]
+        evaluation = int(arguments.get("eval_freq", 0)) > 0
+        evaluation_seeds = [seed + index for index in range(int(arguments.get("n_eval_envs", 1)))] if evaluation else []
+    except (KeyError, TypeError, ValueError):
+        pass
+    return {
+        "training_seeds": training_seeds,
+        "evaluation_seeds": evaluation_seeds,
+        "seeds_source": "derived" if training_seeds is not None else UNKNOWN,
+        "time_limit_minutes": None,
+        "elapsed_seconds": None,
+        "trained_timesteps": description.get("trained_timesteps"),
+        "env_steps_per_second": None,
+        "checkpoint_timesteps": None,
+        "interrupted": False,
+        "machine": None,
+        "torch_threads": None,
+        "load_average": None,
+    }
 
 
 def run_label(path, others=()) -> str:

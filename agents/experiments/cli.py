@@ -30,6 +30,7 @@ import time
 import warnings
 from pathlib import Path
 
+from agents.experiments import leaderboard
 from agents.experiments.comparison import (
     BACKENDS,
     CompareConfig,
@@ -45,8 +46,13 @@ from vs_gym.validation import check_integer, split_list
 
 #: Settings of ``vs-gym demo``: a comparison small enough to finish in seconds.
 DEMO_SETTINGS = {"points": "5", "trajectories": 5, "seeds": "1"}
-#: Settings of ``vs-gym benchmark``: every scenario, 5 points, 5 seeds (the leaderboard).
-BENCHMARK_SETTINGS = {"points": "5", "trajectories": 10, "seeds": "5", "scenario": "all"}
+#: Settings of ``vs-gym benchmark``: every scenario, 5 points, 5 seeds (the leaderboard's, as options).
+BENCHMARK_SETTINGS = {
+    "points": ",".join(map(str, leaderboard.BENCHMARK_SETTINGS["points"])),
+    "trajectories": leaderboard.BENCHMARK_SETTINGS["trajectories"],
+    "seeds": str(leaderboard.BENCHMARK_SETTINGS["seeds"]),
+    "scenario": leaderboard.BENCHMARK_SETTINGS["scenarios"],
+}
 
 
 def version() -> str:
@@ -214,11 +220,10 @@ def config_from_arguments(args: argparse.Namespace) -> CompareConfig:
     if scenario is not None:
         settings["scenarios"] = scenario
     if args.agents is not None:
-        settings["agents"] = args.agents
+        # The leaderboard's list may name its default agents as DEFAULT (--agents DEFAULT,SB3:RUN).
+        settings["agents"] = leaderboard.expand_agents(args.agents) if args.command == "benchmark" else args.agents
     elif args.command == "benchmark":
-        from agents.experiments.leaderboard import DEFAULT_AGENTS
-
-        settings["agents"] = DEFAULT_AGENTS
+        settings["agents"] = leaderboard.DEFAULT_AGENTS
     return CompareConfig(**settings)
 
 
@@ -236,6 +241,9 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     warnings.showwarning = _one_line_warnings
     try:
         config = config_from_arguments(args)
+        if args.command == "benchmark":  # learned agents: never on a seed they have seen (refused)
+            for note in leaderboard.check_learned_seeds(config.agents, config.seeds):
+                warnings.warn(note, UserWarning, stacklevel=1)
         groups = split_list(args.index, "--index")
         format_table([], groups=groups)  # checks the groups
         if args.jobs is not None:
@@ -272,9 +280,7 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
             signal.signal(signal.SIGTERM, previous_handler)
     elapsed = time.perf_counter() - started
     if args.command == "benchmark":
-        from agents.experiments.leaderboard import format_leaderboard
-
-        print(format_leaderboard(records, config, command=getattr(args, "command_line", None)))
+        print(leaderboard.format_leaderboard(records, config, command=getattr(args, "command_line", None)))
     else:
         print(_tables(records, config, args, groups))
     predict = sum(record["predict_time_s"] for record in records)
@@ -349,7 +355,9 @@ def build_parser(with_training: bool = False) -> argparse.ArgumentParser:
             "print the leaderboard (scenario x agent: Index 2, Index 0, Jacobian error, failures, rank); with "
             "--out also leaderboard.md, table.md and fig_leaderboard.png/.svg there, resumable. Default agents: "
             "the paper's eight, FIXED, the newer estimators, the winner KALMAN-RGF, ORACLE and "
-            "ORACLE(law=feedforward) (privileged bounds).",
+            "ORACLE(law=feedforward) (privileged bounds); DEFAULT in --agents stands for them "
+            "(--agents DEFAULT,SB3:RUN adds a learned agent). A learned agent is refused on a seed its run "
+            "trained or evaluated on; its rows carry its training seeds, budget and machine.",
         ),
         BENCHMARK_SETTINGS,
     )

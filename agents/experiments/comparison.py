@@ -329,10 +329,18 @@ class CompareConfig:
         return [reason for _, _, reason in self._impossible()]
 
     def _impossible(self) -> list[tuple[str, int, str]]:
+        if len(self.scenarios) > 1:  # per scenario (a stage of its own); a point count's reason once
+            found = [entry for part in self.scenario_configs() for entry in part._impossible()]
+            return list({entry[2]: entry for entry in found}.values())
         found = []
         for name in self.agents:
             trained = harness.sb3_points(name)
             if trained is None:
+                continue
+            stage = harness.sb3_stage_mismatch(name, self.env_options())
+            if stage is not None:
+                reason = f"skipped: {name} was trained with {stage}: not run on scenario {self.scenario}"
+                found.extend((name, points, reason) for points in self.points)
                 continue
             for points in self.points:
                 if points != trained:

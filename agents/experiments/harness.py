@@ -151,6 +151,15 @@ def sb3_points(name: str) -> int | None:
     return int(description["points"])
 
 
+def sb3_stage_mismatch(name: str, env_options: dict) -> str | None:
+    """How the stage of ``env_options`` differs from the one a saved policy was trained on (None: it can drive it)."""
+    from agents.sb3_agent import stage_mismatch
+    from vs_gym.stage import Stage
+
+    stage = env_options.get("stage") or Stage()
+    return stage_mismatch(describe_sb3(name), stage.lower_array, stage.upper_array)
+
+
 def sb3_is_residual(name: str) -> bool:
     """Whether an ``SB3:PATH`` entry is a residual run (a policy on a classical base, ``--residual-on``)."""
     return is_sb3_spec(name) and bool(describe_sb3(name).get("residual"))

@@ -180,7 +180,8 @@ def display_name(agent: str, parents: int = 0) -> str:
 
     That is the file stem of ``PATH``, or its directory's name when the file is the generic
     ``model.zip`` that ``vs-gym train`` writes (``SB3:runs/sac_30min/model.zip`` -> ``SB3:sac_30min``);
-    with ``parents``, that many enclosing directories too (``SB3:a/sac_30min``).
+    with ``parents``, that many enclosing directories too (``SB3:a/sac_30min``). A run's best
+    checkpoint ``RUN/best`` is named with its run (``SB3:sac_30min/best``).
     """
     if not agent.startswith("SB3:"):
         return agent
@@ -191,6 +192,8 @@ def display_name(agent: str, parents: int = 0) -> str:
         parts[-1] = parts[-1][:-4]
         if parts[-1] == "model" and len(parts) > 1:
             parts.pop()
+    if parts[-1] == "best" and len(parts) > 1:  # vs-gym train's best checkpoint: named by its run
+        parents = max(parents, 1)
     return "SB3:" + "/".join(parts[-1 - parents :])
 
 
