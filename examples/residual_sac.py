@@ -57,6 +57,40 @@ def paired_difference(records, agent: str, reference: str, noise, index: str = "
     return {"mean": float(differences.mean()), "half_width": float(half), "n": n, "better": better}
 
 
+def residual_sizes(path, seed=200, noise=0.5, trajectories=10, points=5, saturated=0.95) -> dict:
+    """How large a residual run's corrections are on one scoring episode (the scoring seeds' first by default).
+
+    ``r`` is the policy's output in [-1, 1] (the applied correction is ``scale * r`` of the joint
+    step limit), recorded at every step of the episode from ``env.reset(seed=seed)``.
+
+    Returns
+    -------
+    dict
+        ``mean_abs`` (mean of ``|r|`` over steps and joints), ``rms``, ``saturated`` (share of
+        entries with ``|r| > saturated``), ``steps``.
+    """
+    from agents.experiments import harness
+
+    env = harness.make_env(points, str(noise), n_trajectories=trajectories)
+    agent = harness.make_agent(f"SB3:{path}", env, seed=seed)
+    outputs, predict = [], agent.model.predict
+
+    def recording(observation, **options):
+        action, state = predict(observation, **options)
+        outputs.append(np.array(action, dtype=float).reshape(-1))
+        return action, state
+
+    agent.model.predict = recording
+    harness.run_episode(env, agent, seed=seed)
+    values = np.concatenate(outputs)
+    return {
+        "mean_abs": float(np.abs(values).mean()),
+        "rms": float(np.sqrt(np.mean(values**2))),
+        "saturated": float(np.mean(np.abs(values) > saturated)),
+        "steps": len(outputs),
+    }
+
+
 def main(args: Args, hyperparams: dict | None = None) -> list[dict]:
     """Train (unless ``score_only``), compare, print the table and the paired differences."""
     torch.set_num_threads(1)
@@ -88,6 +122,11 @@ def main(args: Args, hyperparams: dict | None = None) -> list[dict]:
                 f"noise {noise:g} px: Index 2 {name} - {reference} = {result['mean']:+.4f} "
                 f"+- {result['half_width']:.4f} (95%, {result['n']} seeds; lower on {result['better']})"
             )
+    sizes = residual_sizes(path, seed=int(args.test_seeds.split(",")[0]), trajectories=args.trajectories)
+    print(
+        f"residual size on seed {args.test_seeds.split(',')[0]}, 0.5 px ({sizes['steps']} steps): mean |r| "
+        f"{sizes['mean_abs']:.3f}, rms {sizes['rms']:.3f}, |r| > 0.95 in {100 * sizes['saturated']:.0f}% of entries"
+    )
     return records
 
 

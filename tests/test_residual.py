@@ -257,6 +257,9 @@ def test_an_untrained_residual_run_starts_exactly_at_its_base(algo, tmp_path):
     context = agents.AgentContext.from_env(env, seed=0)
     expected = episode_actions(agents.make("RLS", context=context), env, seed=12)
     np.testing.assert_array_equal(episode_actions(agents.make("SB3", path=config.out, env=env), env, seed=12), expected)
+    if algo == "sac":  # the example's measure of the corrections: exactly none
+        sizes = _example()["residual_sizes"](config.out, seed=12, trajectories=2, points=3)
+        assert sizes["mean_abs"] == 0.0 and sizes["saturated"] == 0.0 and sizes["steps"] > 3
 
 
 def test_a_residual_ppo_policy_starts_at_a_zero_mean():
@@ -304,4 +307,5 @@ def test_residual_example_trains_and_scores_beside_its_base(tmp_path, capsys):
     )
     names = {record["agent"] for record in records}
     assert {"KALMAN", "FUNDMAT"} <= names and len(names) == 3 and len(records) == 6
-    assert "Index 2 " in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "Index 2 " in printed and "residual size on seed 0, 0.5 px" in printed
