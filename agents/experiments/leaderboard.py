@@ -371,8 +371,9 @@ def format_leaderboard(records: list[dict], config, command: str | None = None) 
         lines += [
             "## Learned agents: provenance",
             "",
-            "Scored on seeds never used in their training or in their evaluation during training (checked). "
-            "Seeds, budget and machine as the run records them; unknown where it does not.",
+            "Per learned agent: the seeds its run trained and evaluated on (`vs-gym benchmark` refuses them as "
+            "scoring seeds), its wall-clock budget, the steps and time it took, and the machine, as the run "
+            "records them (unknown where it does not), and whether it saw a scoring seed.",
             "",
         ]
         lines += [f"{marks[agent].strip()}: {provenance_note(agent, config.seeds)}" for agent in learned]
