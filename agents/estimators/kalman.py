@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.batch import check_env_count, env_rows, per_env_value
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
 from vs_gym.validation import check_number
 
@@ -39,6 +40,11 @@ def block_diagonal(blocks: np.ndarray) -> np.ndarray:
     for row in range(m):
         full[:, row, :, row, :] = blocks[:, row]
     return full.reshape(count, m * rows, m * columns)
+
+
+def _noise_std(name: str, value) -> float:
+    """A feature noise level (px, >= 0)."""
+    return check_number(name, value, 0.0, unit="px")
 
 
 class KalmanEstimator(JacobianEstimator):
@@ -86,11 +92,13 @@ class KalmanEstimator(JacobianEstimator):
 
     Parameters
     ----------
-    feature_noise_std : float
+    feature_noise_std : float or array_like (N,)
         sigma (px, >= 0), the std of the noise on each measured feature coordinate (detection
-        error and added noise together). :func:`agents.make` passes the level measured at rest,
-        ``AgentContext.feature_noise_std`` (``env.unwrapped.measure_noise``), never the env's
-        noise setting. Default 0.2 (the paper's detection error bound), when none was measured.
+        error and added noise together); one for every env, or one per env of the batch (its
+        size is then N). :func:`agents.make` passes the level measured at rest,
+        ``AgentContext.feature_noise_std`` (``env.unwrapped.measure_noise``; per env for the
+        context of a batch of seeds), never the env's noise setting. Default 0.2 (the paper's
+        detection error bound), when none was measured.
     measurement_noise : float, ndarray (m, m) or None
         R_upsilon (px^2). None (default) for ``2 sigma^2 I``: ``y`` is the difference of two
         noisy measurements (paper.md section 2).
@@ -118,7 +126,13 @@ class KalmanEstimator(JacobianEstimator):
         process_noise=DEFAULT_PROCESS_NOISE,
         initial_covariance=DEFAULT_INITIAL_COVARIANCE,
     ):
-        self.feature_noise_std = check_number("feature_noise_std", feature_noise_std, 0.0, unit="px")
+        self.feature_noise_std = per_env_value("feature_noise_std", feature_noise_std, _noise_std)
+        # Per env, 2 sigma^2 with a single env's float operations (a batch gives the runs of its envs).
+        self._per_env_variance = (
+            None
+            if np.ndim(self.feature_noise_std) == 0
+            else np.array([2.0 * float(value) ** 2 for value in self.feature_noise_std])
+        )
         self.measurement_noise = measurement_noise
         self.process_noise = process_noise
         self.initial_covariance = initial_covariance
@@ -133,6 +147,8 @@ class KalmanEstimator(JacobianEstimator):
         self.reset()
 
     state = ("J", "x", "P", "K")
+    #: Constructor parameters that take one value per env (a leading env axis).
+    per_env_parameters = ("feature_noise_std",)
 
     def resize(self, n_envs: int) -> None:
         """Forget every env's state; the noise covariances are built at the first initialisation."""
@@ -144,7 +160,12 @@ class KalmanEstimator(JacobianEstimator):
         count, m, n = jacobian.shape
         if self.R_eta is None:
             self.R_eta = _covariance("process_noise", self.process_noise, m * n)
-            self.R_upsilon = _covariance("measurement_noise", self._measurement_variance(), m)
+            variance = self._measurement_variance()
+            if np.ndim(variance) == 1:  # one per env: (N, m, m)
+                check_env_count("feature_noise_std", variance, self.n_envs)
+                self.R_upsilon = np.stack([_covariance("measurement_noise", value, m) for value in variance])
+            else:
+                self.R_upsilon = _covariance("measurement_noise", variance, m)
         self.put("J", envs, jacobian)
         self.put("x", envs, jacobian.reshape(count, m * n))
         if self.row_decoupled:
@@ -154,9 +175,21 @@ class KalmanEstimator(JacobianEstimator):
             initial = _covariance("initial_covariance", self.initial_covariance, m * n)
             self.put("P", envs, np.broadcast_to(initial, (count, m * n, m * n)))
 
-    def _measurement_variance(self):
-        """``R_upsilon`` as given: a variance (px^2), by default ``2 sigma^2``, or a matrix."""
-        return 2.0 * self.feature_noise_std**2 if self.measurement_noise is None else self.measurement_noise
+    def _measurement_variance(self, envs=None):
+        """``R_upsilon`` as given: a variance (px^2), by default ``2 sigma^2``, or a matrix.
+
+        With one ``feature_noise_std`` per env, the variances (k,) of the envs ``envs`` (None: all).
+        """
+        if self.measurement_noise is not None:
+            return self.measurement_noise
+        if self._per_env_variance is not None:
+            return env_rows(self._per_env_variance, envs)
+        return 2.0 * self.feature_noise_std**2
+
+    def _row_variance(self, envs):
+        """The rows layout's ``r`` (px^2): a number, or a column (k, 1) of the envs ``envs``' own."""
+        variance = self._measurement_variance(envs)
+        return float(variance) if np.ndim(variance) == 0 else variance[:, None]
 
     def covariance_matrix(self) -> np.ndarray:
         """``P`` as the full (N, mn, mn) covariance of ``x``, in either layout."""
@@ -192,7 +225,7 @@ class KalmanEstimator(JacobianEstimator):
         if not moved.any():
             return
         count, m, n = jacobian.shape
-        measurement = float(self._measurement_variance())
+        measurement = self._row_variance(envs)
         predicted = covariance + float(self.process_noise) * np.eye(n)  # (k, m, n, n)
         spread = np.einsum("erij,ej->eri", predicted, joint_step)  # P_i- dq, (k, m, n)
         prior_variance = np.einsum("eri,ei->er", spread, joint_step)  # dq^T P_i- dq, (k, m)
@@ -214,7 +247,9 @@ class KalmanEstimator(JacobianEstimator):
         count, m, n = jacobian.shape
         predicted = covariance + self.R_eta
         c_p = np.einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, m * n))  # C P-, (k, m, mn)
-        innovation_covariance = np.einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step) + self.R_upsilon
+        innovation_covariance = np.einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step) + env_rows(
+            self.R_upsilon, envs, 2
+        )
         gain = np.swapaxes(np.linalg.solve(innovation_covariance, c_p), 1, 2)  # P- C^T S^-1, using P- = P-^T
         innovation = move.feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
         new_state = state + np.einsum("eij,ej->ei", gain, innovation)

@@ -124,7 +124,7 @@ class RobustKalmanEstimator(KalmanEstimator):
 
     def _row_weights(self, innovation: np.ndarray, prior_variance: np.ndarray, envs):
         """The gate: weight 1 within ``threshold`` robust scales of a standardised innovation, else ``(c / u)^2``."""
-        standardised = innovation / np.sqrt(prior_variance + float(self._measurement_variance()))
+        standardised = innovation / np.sqrt(prior_variance + self._row_variance(envs))
         recent, scale = self._robust_scale(np.abs(standardised), self.rows("recent", envs))
         excess = np.abs(standardised) / (self.threshold * scale)
         weights = np.where(excess <= 1.0, 1.0, 1.0 / np.maximum(excess, 1.0) ** 2)

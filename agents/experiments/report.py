@@ -13,7 +13,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from agents.experiments.paper_table import ALGORITHMS
 from agents.experiments.paper_table import paper_value as _paper_value
@@ -113,6 +112,8 @@ def confidence_interval(values) -> tuple[float, float]:
     mean = float(values.mean())
     if values.size < 2:
         return mean, math.nan
+    from scipy import stats  # imported when needed: workers of a comparison never need it (start-up time)
+
     half_width = stats.t.ppf(0.975, values.size - 1) * values.std(ddof=1) / math.sqrt(values.size)
     return mean, float(half_width)
 
@@ -180,7 +181,8 @@ def display_name(agent: str, parents: int = 0) -> str:
 
     That is the file stem of ``PATH``, or its directory's name when the file is the generic
     ``model.zip`` that ``vs-gym train`` writes (``SB3:runs/sac_30min/model.zip`` -> ``SB3:sac_30min``);
-    with ``parents``, that many enclosing directories too (``SB3:a/sac_30min``).
+    with ``parents``, that many enclosing directories too (``SB3:a/sac_30min``). A run's best
+    checkpoint ``RUN/best`` is named with its run (``SB3:sac_30min/best``).
     """
     if not agent.startswith("SB3:"):
         return agent
@@ -191,6 +193,8 @@ def display_name(agent: str, parents: int = 0) -> str:
         parts[-1] = parts[-1][:-4]
         if parts[-1] == "model" and len(parts) > 1:
             parts.pop()
+    if parts[-1] == "best" and len(parts) > 1:  # vs-gym train's best checkpoint: named by its run
+        parents = max(parents, 1)
     return "SB3:" + "/".join(parts[-1 - parents :])
 
 
@@ -314,6 +318,8 @@ def rank_agreement(records: list[dict], index_name: str, points: int, noise) -> 
     ours, theirs = zip(*pairs, strict=True)
     if len(set(ours)) < 2 or len(set(theirs)) < 2:
         return math.nan
+    from scipy import stats
+
     return float(stats.spearmanr(ours, theirs).statistic)
 
 
