@@ -226,7 +226,7 @@ class StereoRig:
         as the features, whatever the stage. Row ``k`` is bit-identical to ``jacobian(joint_positions[k])``
         whatever ``K`` (a test checks it), so that a batch of poses gives the Jacobians of single
         calls: the projective terms are one vector-matrix product per row (``numpy.vecmat``; a
-        matrix product of ``K`` rows sums in another order), as in :meth:`features_twice_many`.
+        matrix product of ``K`` rows sums in another order), as in :meth:`features_at_each`.
         """
         joint_positions = np.asarray(joint_positions, dtype=float).reshape(-1, 3)
         m = self.n_features
