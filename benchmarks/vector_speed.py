@@ -5,7 +5,10 @@ a "step" below is one env's step (a vector step of N envs counts N). Each measur
 repeated in interleaved rounds and the best round kept (the most stable statistic on a shared
 machine); ratios are against CartPoleVectorEnv at the same env count in the same run. The
 tracking env is the default one (5 points, projected features, no added noise) unless the row
-says otherwise.
+says otherwise. Each run is timed by the wall clock (the headline figures) and by the process's
+CPU time (``time.process_time``), which leaves out the time the process waits for a core, so
+that the CPU ratio stays meaningful when other jobs load the machine (the load average is
+printed).
 
 Run: ``PYTHONPATH=. python benchmarks/vector_speed.py`` (``--quick`` for a short run).
 """
@@ -13,6 +16,7 @@ Run: ``PYTHONPATH=. python benchmarks/vector_speed.py`` (``--quick`` for a short
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import gymnasium as gym
@@ -23,18 +27,18 @@ import vs_gym  # noqa: F401  (registers the environments)
 TRACKING = "vs_gym/StereoTracking-v0"
 
 
-def steps_per_second(make, n_envs: int, vector_steps: int, seed: int = 0) -> float:
-    """Env steps per second of ``make(n_envs)`` over ``vector_steps`` vector steps."""
+def steps_per_second(make, n_envs: int, vector_steps: int, seed: int = 0) -> tuple[float, float]:
+    """Env steps per second of ``make(n_envs)`` over ``vector_steps`` vector steps: by wall clock, by CPU time."""
     envs = make(n_envs)
     envs.reset(seed=seed)
     envs.action_space.seed(seed)
     actions = [envs.action_space.sample() for _ in range(min(vector_steps, 64))]
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     for step in range(vector_steps):
         envs.step(actions[step % len(actions)])
-    elapsed = time.perf_counter() - start
+    elapsed, elapsed_cpu = time.perf_counter() - start, time.process_time() - start_cpu
     envs.close()
-    return n_envs * vector_steps / elapsed
+    return n_envs * vector_steps / elapsed, n_envs * vector_steps / elapsed_cpu
 
 
 def cases(counts, scale):
@@ -87,14 +91,21 @@ def main() -> None:
     counts = [int(value) for value in arguments.counts.split(",")]
     rows = cases(counts, 0.2 if arguments.quick else 1.0)
     best = {name: 0.0 for name, *_ in rows}
+    best_cpu = dict(best)
     for _ in range(arguments.rounds):
         for name, n, make, steps in rows:
-            best[name] = max(best[name], steps_per_second(make, n, steps))
-    print(f"{'vector env':<46} {'env steps/s':>12} {'x CartPoleVectorEnv':>20}")
+            rate, cpu_rate = steps_per_second(make, n, steps)
+            best[name], best_cpu[name] = max(best[name], rate), max(best_cpu[name], cpu_rate)
+    print(f"load average (1, 5, 15 min): {', '.join(f'{value:.2f}' for value in os.getloadavg())}")
+    print(f"{'vector env':<46} {'env steps/s':>12} {'x CartPoleVectorEnv':>20} {'CPU steps/s':>12} {'x (CPU)':>8}")
     for name, n, *_ in rows:
-        cartpole = best.get(f"CartPoleVectorEnv x{n}", np.nan)
+        cartpole, cartpole_cpu = (
+            best.get(f"CartPoleVectorEnv x{n}", np.nan),
+            best_cpu.get(f"CartPoleVectorEnv x{n}", np.nan),
+        )
         ratio = best[name] / cartpole if cartpole == cartpole else np.nan
-        print(f"{name:<46} {best[name]:>12.0f} {ratio:>20.3f}")
+        cpu_ratio = best_cpu[name] / cartpole_cpu if cartpole_cpu == cartpole_cpu else np.nan
+        print(f"{name:<46} {best[name]:>12.0f} {ratio:>20.3f} {best_cpu[name]:>12.0f} {cpu_ratio:>8.3f}")
 
 
 if __name__ == "__main__":
