@@ -162,3 +162,31 @@ def test_batched_projection_and_reward_have_the_single_env_bits(n_points):
 def test_a_batch_of_one_env_matches_the_single_env():
     assert_vector_matches_single(TRACKING, n_envs=1, noise_std=0.5)
     assert_vector_matches_single(POSITIONING, n_envs=1, n_steps=14, max_episode_steps=5, tolerance=400.0)
+
+
+def test_envs_in_and_out_of_step_draw_their_next_chunk_of_noise_like_the_single_env():
+    # Positioning draws 128 measurements at a time: 140 steps cross a chunk inside an episode
+    # with every env in step (the sliced path).
+    assert_vector_matches_single(POSITIONING, n_envs=2, n_steps=140, max_episode_steps=300, noise_std=0.5)
+    # A masked reset of env 0 after 20 steps puts the envs out of step (the gathered path) before
+    # each crosses its chunk; env 0 then runs as a single env reset without a seed.
+    options = {"max_episode_steps": 300, "noise_std": 0.5}
+    actions = np.random.default_rng(3).uniform(-1, 1, (150, 2, 3)).astype(np.float32)
+    envs = gym.make_vec(POSITIONING, num_envs=2, **options)
+    singles = [gym.make(POSITIONING, **options) for _ in range(2)]
+    envs.reset(seed=7)
+    for index, env in enumerate(singles):
+        env.reset(seed=7 + index)
+    for step, action in enumerate(actions):
+        if step == 20:
+            observation, _ = envs.reset(options={"reset_mask": np.array([True, False])})
+            single_observation, _ = singles[0].reset()
+            np.testing.assert_array_equal(observation["features"][0], single_observation["features"])
+        observation, reward, terminated, _, _ = envs.step(action)
+        assert not terminated.any()
+        for index, env in enumerate(singles):
+            single_observation, single_reward, *_ = env.step(action[index])
+            for key in single_observation:
+                np.testing.assert_array_equal(observation[key][index], single_observation[key], err_msg=f"{step} {key}")
+            assert reward[index] == single_reward
+    assert envs.unwrapped._common_step is None  # the gathered path was taken
