@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from agents.estimators.last_moves import LastMovesEstimator
@@ -361,27 +363,42 @@ class EpipolarProblem:
         done = np.zeros((envs, points), bool)  # points whose cost has stopped changing
         running = np.ones(envs, bool)  # envs with a point whose cost still changes
         iterations = np.zeros(envs, int)
+        problem = self  # the problems of the envs still running (all of them until one stops)
+        final = positions = None  # once an env has stopped: the batch's estimates, and the running envs' rows
         epipolar_steps = self.epipolar_joint_steps[:, None, :, None, :]
         for _ in range(max_iterations):
-            iterations += running
+            if not running.all():  # iterate on the envs still running only (each env's problem is its own)
+                if final is None:
+                    final, positions = grouped.copy(), np.arange(envs)
+                else:
+                    final[positions] = grouped
+                active = np.flatnonzero(running)
+                positions, problem = positions[active], problem._restricted(active)
+                grouped, linear, epipolar = grouped[active], linear[active], epipolar[active]
+                gradient, linear_normal = gradient[active], linear_normal[active]
+                cost, damping, done, running = cost[active], damping[active], done[active], running[active]
+                epipolar_steps = problem.epipolar_joint_steps[:, None, :, None, :]
+                envs = len(active)
+            if positions is None:
+                iterations += 1
+            else:
+                iterations[positions] += 1
             # Rows of the residual Jacobian of the epipolar equations: c * outer(de/dG_row, dq).
             rows = (gradient[..., :, None] * epipolar_steps).reshape(envs, points, -1, size)  # (B, P, E, 4n)
             if robust is None:
                 normal = np.swapaxes(rows, 2, 3) @ rows
                 normal += linear_normal
-                descent = np.einsum("bpkr,bkc->bprc", linear, self.joint_steps).reshape(envs, points, size)
+                descent = np.einsum("bpkr,bkc->bprc", linear, problem.joint_steps).reshape(envs, points, size)
                 descent -= np.einsum("bpei,bpe->bpi", rows, epipolar)
             else:
-                normal, descent = self._weighted_normal(linear, epipolar, rows, robust)
+                normal, descent = problem._weighted_normal(linear, epipolar, rows, robust)
             diagonal = np.einsum("...ii->...i", normal)  # a view: Marquardt's damping is added in place
             diagonal += damping[..., None] * np.maximum(diagonal, 1e-12)
             step = np.linalg.solve(normal, descent[..., None])[..., 0]
             trial = grouped + step.reshape(envs, points, 4, n)
-            trial_linear, trial_epipolar, trial_gradient = self.residuals(trial)
-            trial_cost = self._cost(trial_linear, trial_epipolar, robust)
+            trial_linear, trial_epipolar, trial_gradient = problem.residuals(trial)
+            trial_cost = problem._cost(trial_linear, trial_epipolar, robust)
             better = trial_cost < cost
-            if not running.all():
-                better &= running[:, None]
             if better.all():  # the common case: every point accepts its step
                 grouped, linear, epipolar, gradient = trial, trial_linear, trial_epipolar, trial_gradient
                 done |= cost - trial_cost <= tolerance * cost
@@ -395,14 +412,37 @@ class EpipolarProblem:
                 done |= better & (cost - trial_cost <= tolerance * cost)
                 cost = np.where(better, trial_cost, cost)
                 # Bounded so that a point rejecting step after step cannot overflow it.
-                damping = np.where(
-                    better, damping * 0.1, np.where(running[:, None], np.minimum(damping * 10.0, 1e16), damping)
-                )
+                damping = np.where(better, damping * 0.1, np.minimum(damping * 10.0, 1e16))
             running &= ~done.all(axis=1)
             if not running.any():
                 break
         self.iterations = iterations
+        if final is not None:
+            final[positions] = grouped
+            grouped = final
         return self.jacobian_from_points(grouped)
+
+    def _restricted(self, envs: np.ndarray) -> EpipolarProblem:
+        """The problems of the envs ``envs`` (indices) alone, every per-env array indexed: the LM's running envs."""
+        part = copy.copy(self)
+        for name in self._PER_ENV:
+            setattr(part, name, getattr(self, name)[envs])
+        return part
+
+    #: The attributes with a leading env axis (:meth:`_restricted`).
+    _PER_ENV = (
+        "joint_steps",
+        "feature_steps",
+        "_feature_steps_by_point",
+        "epipolar_joint_steps",
+        "line1",
+        "line2",
+        "_line1_by_point",
+        "_line2_by_point",
+        "scale",
+        "_gradient_scale",
+        "linear_normal",
+    )
 
     def _weighted_normal(self, linear, epipolar, rows, robust):
         """Gauss-Newton matrices (B, P, 4n, 4n) and descents (B, P, 4n) with the IRLS weights of the residuals."""
