@@ -457,22 +457,27 @@ def test_epipolar_problem_with_the_moves_of_eq_2_as_those_of_eq_20_matches_separ
     )
 
 
-def test_epipolar_problem_batch_iterates_each_env_as_alone(rig_and_moves):
+@pytest.mark.parametrize("fundamental_per_env", [False, True])
+def test_epipolar_problem_batch_iterates_each_env_as_alone(rig_and_moves, fundamental_per_env):
     """A batch whose envs stop after different iterations gives each env its single-env LM (and count)."""
     _, fundamental, moves, _ = rig_and_moves
-    singles, starts, problems = [], [], []
+    rng = np.random.default_rng(2)
+    singles, starts, problems, fundamentals = [], [], [], []
     for offset, away in zip(range(0, 12, 2), (0.0, 1e-3, 0.05, 0.3, 1.0, 3.0), strict=True):
         chosen = moves[offset : offset + 10]
         dq = np.array([m.joint_step for m in chosen])
         ds = np.array([m.feature_step for m in chosen])
         before = np.array([m.features_before for m in chosen])
         start = np.linalg.lstsq(dq, ds, rcond=None)[0].T + away  # from the linear solution or far from it
-        problem = EpipolarProblem(fundamental, dq, ds, dq, before, 3.0, True)
+        own = fundamental * (1.0 + 0.01 * rng.normal(size=(3, 3))) if fundamental_per_env else fundamental
+        problem = EpipolarProblem(own, dq, ds, dq, before, 3.0, True)
         singles.append((problem.levenberg_marquardt(start, 8, tolerance=1e-9)[0], int(problem.iterations[0])))
         problems.append((dq, ds, before))
         starts.append(start)
+        fundamentals.append(own)
     dq, ds, before = (np.stack(parts) for parts in zip(*problems, strict=True))
-    batch = EpipolarProblem(fundamental, dq, ds, dq, before, 3.0, True)
+    batch_fundamental = np.stack(fundamentals) if fundamental_per_env else fundamental
+    batch = EpipolarProblem(batch_fundamental, dq, ds, dq, before, 3.0, True)
     estimates = batch.levenberg_marquardt(np.stack(starts), 8, tolerance=1e-9)
     assert len({iterations for _, iterations in singles}) > 1  # the envs stop at different iterations
     for env, (estimate, iterations) in enumerate(singles):

@@ -446,7 +446,7 @@ class EpipolarProblem:
     def _restricted(self, envs: np.ndarray) -> EpipolarProblem:
         """The problems of the envs ``envs`` (indices) alone, every per-env array indexed: the LM's running envs."""
         part = copy.copy(self)
-        for name in self._PER_ENV:
+        for name in self._PER_ENV + (("block", "_block_t") if self.block.ndim == 4 else ()):  # F per env or not
             setattr(part, name, getattr(self, name)[envs])
         return part
 
