@@ -104,8 +104,15 @@ class Measurement:
         pixel_errors = np.empty((n, 2 * m))
         pixel_errors[:, :m] = self.sensor.draw(detection_rng, n)
         np.add(pixel_errors[:, :m], added_noise, out=pixel_errors[:, m:])
-        surely_visible = np.abs(pixel_errors[:, m:]).max(axis=1) < self.visibility_margin
-        return MeasurementDraws(added_noise, pixel_errors, surely_visible, surely_visible_list=surely_visible.tolist())
+        largest = np.abs(pixel_errors[:, m:])
+        if largest.max() < self.visibility_margin:
+            # The usual case (noise well below the margin): every row is, without a per-row reduction.
+            surely_visible = np.ones(n, dtype=bool)
+            surely_list = [True] * n
+        else:
+            surely_visible = largest.max(axis=1) < self.visibility_margin
+            surely_list = surely_visible.tolist()
+        return MeasurementDraws(added_noise, pixel_errors, surely_visible, surely_visible_list=surely_list)
 
     def measure_at(self, q: tuple, draws: MeasurementDraws, row: int) -> tuple[np.ndarray, np.ndarray, bool]:
         """At pose ``q`` (three floats, mm, deg, deg), with row ``row`` of ``draws``: the detected
@@ -144,8 +151,15 @@ class Measurement:
                 noisy[batch] = detected[batch] + self.noise_model.sample(noise_rng, detected[batch].shape)
         pose_of_reference = np.cumsum(new_pose) - 1
         taught = np.empty((len(reference_joints), 2 * m))
-        taught[:, :m] = self.clip(noisy)[pose_of_reference]
-        taught[:, m:] = taught[:, :m] if noisy is detected else self.clip(detected)[pose_of_reference]
+        # Clipped in place (the arrays are this call's own) and gathered straight into the result.
+        lower, upper = self.rig.image_lower, self.rig.image_upper
+        np.take(np.clip(noisy, lower, upper, out=noisy), pose_of_reference, axis=0, out=taught[:, :m], mode="clip")
+        if noisy is detected:
+            taught[:, m:] = taught[:, :m]
+        else:
+            np.take(
+                np.clip(detected, lower, upper, out=detected), pose_of_reference, axis=0, out=taught[:, m:], mode="clip"
+            )
         return taught
 
     def calibrate(self, n_poses: int = 30, seed: int | None = None):
