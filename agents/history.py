@@ -182,18 +182,29 @@ class MoveHistory(BatchState):
             ],
             axis=1,
         )
-        targets = np.arange(self.n_envs) if envs is None else envs
-        if not stored.all():
-            targets, row = targets[stored], row[stored]
-        slots = self.sizes[targets]
+        every = envs is None and stored.all()  # the common case: each env of the batch stores its move
+        if every:
+            targets, slots = None, self.sizes
+        else:
+            targets = np.arange(self.n_envs) if envs is None else envs
+            if not stored.all():
+                targets, row = targets[stored], row[stored]
+            slots = self.sizes[targets]
         if self._buffer is None:
             self._allocate(joint_step.shape[1], feature_step.shape[1], 64)
         elif slots.max() >= self._buffer.shape[1]:
             self._allocate(joint_step.shape[1], feature_step.shape[1], 2 * self._buffer.shape[1])
-        self._buffer[targets, slots] = row
-        sizes = self.sizes.copy()  # a new array: a snapshot of the sizes stays exact
-        sizes[targets] += 1
-        self.sizes = sizes
+        if not every:
+            self._buffer[targets, slots] = row
+            sizes = self.sizes.copy()  # a new array: a snapshot of the sizes stays exact
+            sizes[targets] += 1
+            self.sizes = sizes
+        elif self.n_envs == 1:
+            self._buffer[0, slots[0]] = row[0]
+            self.sizes = slots + 1  # a new array: a snapshot of the sizes stays exact
+        else:
+            self._buffer[np.arange(self.n_envs), slots] = row
+            self.sizes = slots + 1
         return stored
 
     def _allocate(self, n: int, m: int, capacity: int) -> None:
@@ -271,10 +282,84 @@ class MoveHistory(BatchState):
         envs : array_like of int, optional
             The envs (None: all).
         """
-        candidates = self.last(among_last, envs) if among_last is not None else self._all(envs)
+        sizes = self.rows("sizes", envs)
+        if among_last is None or len(sizes) == 1:
+            return self._most_reliable_in_buffer(count, joints, among_last, sizes, envs)
+        candidates = self.last(among_last, envs)
         if candidates.shape[1] < count:  # always `count` columns: the same system shape in any batch
             missing = np.full((len(candidates), count - candidates.shape[1]), -1)
             candidates = np.concatenate([candidates, missing], axis=1)
         reliability = np.where(candidates >= 0, self.reliability(joints, candidates, envs), -np.inf)
         chosen = np.argsort(-reliability, axis=1, kind="stable")[:, :count]
         return np.take_along_axis(candidates, chosen, axis=1)
+
+    def _most_reliable_in_buffer(self, count: int, joints, among_last, sizes, envs) -> np.ndarray:
+        """:meth:`most_reliable` with the reliabilities read from the buffer in place.
+
+        The candidates are a block of consecutive columns of the buffer: every stored move
+        (``among_last`` None, any batch), or one env's ``among_last`` most recent moves. So
+        nothing is gathered: Factor1 and the mid points are views of the buffer (the same
+        values, and the same arithmetic, as :meth:`reliability` of gathered moves), and a
+        move's index is its column.
+        """
+        joints = np.asarray(joints, dtype=float)
+        if joints.ndim == 1:
+            joints = joints[None]
+        if among_last is None:
+            start, stop = 0, len(self)
+        else:  # one env
+            stop = int(sizes[0])
+            start = max(stop - among_last, 0)
+        if stop == start:
+            return np.full((len(sizes), count), -1)
+        stored = self._buffer[:, start:stop] if envs is None else self._buffer[envs, start:stop]
+        difference = joints[:, None, :] - stored[..., self._columns["midpoints"]]
+        distance = np.sqrt(np.einsum("eki,eki->ek", difference, difference))
+        reliability = stored[..., self._columns["factor1"]][..., 0] / np.maximum(distance, self.min_distance)
+        length = stop - start
+        if length < count or not (sizes == stop).all():
+            # -inf past an env's size and in the padding up to `count`: never chosen before a move.
+            padded = np.full((len(sizes), max(length, count)), -np.inf)
+            padded[:, :length] = np.where(np.arange(length) < sizes[:, None], reliability, -np.inf)
+            reliability = padded
+        chosen = first_of_stable_sort(-reliability, count)
+        return np.where(chosen < (sizes - start)[:, None], chosen + start, -1)
+
+
+def first_of_stable_sort(keys: np.ndarray, count: int) -> np.ndarray:
+    """``np.argsort(keys, axis=1, kind="stable")[:, :count]`` without sorting every key.
+
+    The ``count`` smallest keys of each row (ties in the order of their columns, as a stable
+    sort takes them), in sorted order, found by a partition around the ``count``-th smallest
+    key: linear in the number of keys, where the sort is not. Keys are finite or infinite,
+    never NaN (a NaN row falls back to the sort).
+
+    Parameters
+    ----------
+    keys : ndarray, shape (k, L)
+    count : int
+        How many columns to return, 1 <= count.
+
+    Returns
+    -------
+    ndarray, shape (k, min(count, L)) of int
+    """
+    rows, width = keys.shape
+    if width <= count or np.isnan(keys).any():
+        return np.argsort(keys, axis=1, kind="stable")[:, :count]
+    if rows == 1:  # one env: flat indices, no row bookkeeping
+        row = keys[0]
+        threshold = np.partition(row, count - 1)[count - 1]
+        candidates = np.flatnonzero(row <= threshold)
+        if len(candidates) > count:  # ties at the threshold: the first columns, as a stable sort takes them
+            values = row[candidates]
+            below = values < threshold
+            candidates = candidates[below | (np.cumsum(values == threshold) <= count - np.count_nonzero(below))]
+        return candidates[np.argsort(row[candidates], kind="stable")][None]
+    threshold = np.partition(keys, count - 1, axis=1)[:, count - 1 : count]
+    below = keys < threshold
+    ties = keys == threshold
+    wanted = below | (ties & (np.cumsum(ties, axis=1) <= count - np.count_nonzero(below, axis=1)[:, None]))
+    columns = np.nonzero(wanted)[1].reshape(rows, count)  # row-major: each row's columns in order
+    order = np.argsort(np.take_along_axis(keys, columns, axis=1), axis=1, kind="stable")
+    return np.take_along_axis(columns, order, axis=1)

@@ -139,7 +139,7 @@ def residual_run(request, tmp_path_factory):
 def test_a_residual_run_reloads_as_the_whole_agent_with_identical_actions(residual_run):
     config, model, venv, path = residual_run
     saved = agents.sb3_agent.describe_run(path)["residual"]
-    assert saved == {"base": "KALMAN", "base_name": "KALMAN", "base_options": {}, "scale": 0.5}
+    assert saved == {"base": "KALMAN", "base_name": "KALMAN", "base_options": {}, "scale": 0.5, "penalty": 0.0}
     env = tiny_env(0.5)
     context = agents.AgentContext.from_env(env, seed=0)
     # In memory: the trained model and a snapshot of its statistics on a base built for this env.
@@ -257,6 +257,9 @@ def test_an_untrained_residual_run_starts_exactly_at_its_base(algo, tmp_path):
     context = agents.AgentContext.from_env(env, seed=0)
     expected = episode_actions(agents.make("RLS", context=context), env, seed=12)
     np.testing.assert_array_equal(episode_actions(agents.make("SB3", path=config.out, env=env), env, seed=12), expected)
+    if algo == "sac":  # the example's measure of the corrections: exactly none
+        sizes = _example()["residual_sizes"](config.out, seed=12, trajectories=2, points=3)
+        assert sizes["mean_abs"] == 0.0 and sizes["saturated"] == 0.0 and sizes["steps"] > 3
 
 
 def test_a_residual_ppo_policy_starts_at_a_zero_mean():
@@ -304,4 +307,5 @@ def test_residual_example_trains_and_scores_beside_its_base(tmp_path, capsys):
     )
     names = {record["agent"] for record in records}
     assert {"KALMAN", "FUNDMAT"} <= names and len(names) == 3 and len(records) == 6
-    assert "Index 2 " in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "Index 2 " in printed and "residual size on seed 0, 0.5 px" in printed

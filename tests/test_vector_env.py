@@ -137,3 +137,56 @@ def test_render_shows_the_first_env_and_bad_actions_change_nothing():
             envs.step(bad)
     np.testing.assert_array_equal(envs.unwrapped.joints, before)
     assert envs.observation_space["features"].shape == (2, 20) and envs.action_space.shape == (2, 3)
+
+
+@pytest.mark.parametrize("n_points", [2, 3, 5])
+def test_batched_projection_and_reward_have_the_single_env_bits(n_points):
+    """The vector env's batched pieces against the single env's, bit for bit, for batches of 1 to many."""
+    from vs_gym.envs.stereo_servo_env import feature_error, feature_errors
+    from vs_gym.rig import StereoRig
+    from vs_gym.target import DotTarget
+
+    rig = StereoRig(target=DotTarget(n_points=n_points))
+    rng = np.random.default_rng(n_points)
+    for size in (1, 2, 3, 17, 256):
+        poses = rig.stage.sample_positions(rng, size, margin=-0.2)  # beyond the ranges too
+        projected = rig.features_at_each(poses)
+        single = np.array([rig.features_at(*pose) for pose in poses.tolist()])
+        np.testing.assert_array_equal(projected.view(np.int64), single.view(np.int64))
+        desired = projected + rng.normal(0.0, 3.0, projected.shape)
+        errors = feature_errors(desired, projected, 1.0 / (2 * n_points))
+        expected = [feature_error(d, f, 1.0 / (2 * n_points)) for d, f in zip(desired, projected, strict=True)]
+        np.testing.assert_array_equal(errors, expected)
+
+
+def test_a_batch_of_one_env_matches_the_single_env():
+    assert_vector_matches_single(TRACKING, n_envs=1, noise_std=0.5)
+    assert_vector_matches_single(POSITIONING, n_envs=1, n_steps=14, max_episode_steps=5, tolerance=400.0)
+
+
+def test_envs_in_and_out_of_step_draw_their_next_chunk_of_noise_like_the_single_env():
+    # Positioning draws 128 measurements at a time: 140 steps cross a chunk inside an episode
+    # with every env in step (the sliced path).
+    assert_vector_matches_single(POSITIONING, n_envs=2, n_steps=140, max_episode_steps=300, noise_std=0.5)
+    # A masked reset of env 0 after 20 steps puts the envs out of step (the gathered path) before
+    # each crosses its chunk; env 0 then runs as a single env reset without a seed.
+    options = {"max_episode_steps": 300, "noise_std": 0.5}
+    actions = np.random.default_rng(3).uniform(-1, 1, (150, 2, 3)).astype(np.float32)
+    envs = gym.make_vec(POSITIONING, num_envs=2, **options)
+    singles = [gym.make(POSITIONING, **options) for _ in range(2)]
+    envs.reset(seed=7)
+    for index, env in enumerate(singles):
+        env.reset(seed=7 + index)
+    for step, action in enumerate(actions):
+        if step == 20:
+            observation, _ = envs.reset(options={"reset_mask": np.array([True, False])})
+            single_observation, _ = singles[0].reset()
+            np.testing.assert_array_equal(observation["features"][0], single_observation["features"])
+        observation, reward, terminated, _, _ = envs.step(action)
+        assert not terminated.any()
+        for index, env in enumerate(singles):
+            single_observation, single_reward, *_ = env.step(action[index])
+            for key in single_observation:
+                np.testing.assert_array_equal(observation[key][index], single_observation[key], err_msg=f"{step} {key}")
+            assert reward[index] == single_reward
+    assert envs.unwrapped._common_step is None  # the gathered path was taken

@@ -85,6 +85,7 @@ class Measurement:
         self.teach_noise = bool(teach_noise)
         #: Noise below this bound (px) keeps every dot of every pose of the workspace visible.
         self.visibility_margin = rig.workspace_margin()
+        self._m = rig.n_features
 
     def chunk_length(self, requested: int) -> int:
         """Measurements per chunk: ``requested``, at most ``sensor.chunk_size`` and :data:`MAX_MEASUREMENT_CHUNK`."""
@@ -103,8 +104,15 @@ class Measurement:
         pixel_errors = np.empty((n, 2 * m))
         pixel_errors[:, :m] = self.sensor.draw(detection_rng, n)
         np.add(pixel_errors[:, :m], added_noise, out=pixel_errors[:, m:])
-        surely_visible = np.abs(pixel_errors[:, m:]).max(axis=1) < self.visibility_margin
-        return MeasurementDraws(added_noise, pixel_errors, surely_visible, surely_visible_list=surely_visible.tolist())
+        largest = np.abs(pixel_errors[:, m:])
+        if largest.max() < self.visibility_margin:
+            # The usual case (noise well below the margin): every row is, without a per-row reduction.
+            surely_visible = np.ones(n, dtype=bool)
+            surely_list = [True] * n
+        else:
+            surely_visible = largest.max(axis=1) < self.visibility_margin
+            surely_list = surely_visible.tolist()
+        return MeasurementDraws(added_noise, pixel_errors, surely_visible, surely_visible_list=surely_list)
 
     def measure_at(self, q: tuple, draws: MeasurementDraws, row: int) -> tuple[np.ndarray, np.ndarray, bool]:
         """At pose ``q`` (three floats, mm, deg, deg), with row ``row`` of ``draws``: the detected
@@ -112,7 +120,7 @@ class Measurement:
         visible. The single env's fast path; fresh arrays."""
         if draws.sensor_draws is None:
             # Both measurements in one sum (fresh arrays, in one buffer that nothing else holds).
-            both, m = self.rig.features_twice_at(*q) + draws.pixel_errors[row], self.rig.n_features
+            both, m = self.rig.features_twice_at(*q) + draws.pixel_errors[row], self._m
             detected, features = both[:m], both[m:]
             return detected, features, draws.surely_visible_list[row] or self.rig.features_visible(features)
         detected = self.sensor.measure_drawn(np.array([q]), draws.sensor_draws[row : row + 1])[0]
@@ -143,8 +151,15 @@ class Measurement:
                 noisy[batch] = detected[batch] + self.noise_model.sample(noise_rng, detected[batch].shape)
         pose_of_reference = np.cumsum(new_pose) - 1
         taught = np.empty((len(reference_joints), 2 * m))
-        taught[:, :m] = self.clip(noisy)[pose_of_reference]
-        taught[:, m:] = taught[:, :m] if noisy is detected else self.clip(detected)[pose_of_reference]
+        # Clipped in place (the arrays are this call's own) and gathered straight into the result.
+        lower, upper = self.rig.image_lower, self.rig.image_upper
+        np.take(np.clip(noisy, lower, upper, out=noisy), pose_of_reference, axis=0, out=taught[:, :m], mode="clip")
+        if noisy is detected:
+            taught[:, m:] = taught[:, :m]
+        else:
+            np.take(
+                np.clip(detected, lower, upper, out=detected), pose_of_reference, axis=0, out=taught[:, m:], mode="clip"
+            )
         return taught
 
     def calibrate(self, n_poses: int = 30, seed: int | None = None):

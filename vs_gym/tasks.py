@@ -61,6 +61,14 @@ class Task:
         """:meth:`status` of a batch: ``terminated`` (N,) bool and the task's entries as arrays (N,)."""
         raise NotImplementedError
 
+    def status_in_step(self, step_index: int, feature_error: np.ndarray) -> tuple[np.ndarray, dict]:
+        """:meth:`status_many` of a batch whose envs are all at step ``step_index`` (the vector env's usual case).
+
+        A task whose status does not depend on the feature error may compute it once and
+        broadcast it (:class:`TrackingTask` does); this default calls :meth:`status_many`.
+        """
+        return self.status_many(np.full(len(feature_error), step_index), feature_error)
+
 
 #: The tracking task's phases as an object array, indexed by "tracking?" (a gather is cheaper than np.where).
 _TRACKING_PHASES = np.array(["warmup", "tracking"], dtype=object)
@@ -100,11 +108,12 @@ class TrackingTask(Task):
         self.warmup_steps = check_integer("warmup_steps", warmup_steps, low=0)
         self.bow = check_number("bow", bow, 0, 0.5, unit="fraction of the joint range")
         self.trajectories: LinkedTrajectories | None = None
+        self._episode_length = self.warmup_steps + self.n_trajectories * self.points_per_trajectory
 
     @property
     def episode_length(self) -> int:
         """Steps of an episode: warm-up plus every reference."""
-        return self.warmup_steps + self.n_trajectories * self.points_per_trajectory
+        return self._episode_length
 
     @property
     def n_references(self) -> int:
@@ -128,18 +137,37 @@ class TrackingTask(Task):
             return False
         trajectory, reference = divmod(tracking_step - 1, self.points_per_trajectory)
         info["phase"], info["trajectory"], info["reference"] = "tracking", trajectory, reference + 1
-        return step_index >= self.episode_length
+        return step_index >= self._episode_length
 
     def status_many(self, step_index, feature_error):
         tracking_step = step_index - self.warmup_steps
-        warmup = tracking_step <= 0
+        tracking = tracking_step > 0
         trajectory, reference = np.divmod(tracking_step - 1, self.points_per_trajectory)
+        reference += 1
+        if not tracking.all():
+            warmup = ~tracking
+            trajectory[warmup] = reference[warmup] = -1
+        # The phase by a gather on "tracking?" (cheaper than np.where on object arrays).
         entries = {
-            "phase": _TRACKING_PHASES[(~warmup).astype(np.intp)],
-            "trajectory": np.where(warmup, -1, trajectory),
-            "reference": np.where(warmup, -1, reference + 1),
+            "phase": _TRACKING_PHASES.take(tracking.view(np.uint8)),
+            "trajectory": trajectory,
+            "reference": reference,
         }
-        return step_index >= self.episode_length, entries
+        return step_index >= self._episode_length, entries
+
+    def status_in_step(self, step_index, feature_error):
+        # The status depends on the step only: one env's, broadcast (a test checks it against status_many).
+        info: dict = {}
+        terminated = self.status(step_index, 0.0, info)
+        n = len(feature_error)
+        phase = np.empty(n, dtype=object)
+        phase.fill(info["phase"])  # (np.full of an object costs several times more)
+        entries = {
+            "phase": phase,
+            "trajectory": np.full(n, info["trajectory"]),
+            "reference": np.full(n, info["reference"]),
+        }
+        return np.full(n, terminated), entries
 
 
 class PositioningTask(Task):

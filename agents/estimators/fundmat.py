@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
+from agents.batch import check_env_count, per_env_value
 from agents.estimators.last_moves import LastMovesEstimator
 from agents.estimators.robust import DEFAULT_THRESHOLD, irls_solve, loss_cost, loss_weights
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
@@ -23,6 +26,14 @@ STARTS = ("linear", "previous")
 INITIAL_DAMPING = 1e-3
 #: IRLS iterations of the robust start (the LM iterations reweight as well).
 ROBUST_START_ITERATIONS = 3
+
+
+def _fundamental(name: str, value) -> np.ndarray:
+    """A weakly calibrated F: a finite non-zero 3 x 3 matrix."""
+    fundamental = np.asarray(value, dtype=float)
+    if fundamental.shape != (3, 3) or not np.isfinite(fundamental).all() or not fundamental.any():
+        raise ValueError(f"{name} must be a finite non-zero 3 x 3 matrix, got {value!r}")
+    return fundamental
 
 
 class FundamentalMatrixEstimator(LastMovesEstimator):
@@ -47,9 +58,10 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
 
     Parameters
     ----------
-    fundamental_matrix : array_like, shape (3, 3)
+    fundamental_matrix : array_like, shape (3, 3) or (N, 3, 3)
         The weakly calibrated ``F`` (``env.unwrapped.calibrate().fundamental_matrix``, never
-        the true one). Required.
+        the true one), or one per env of the batch (each run's own calibration; the batch's
+        size is then N). Required.
     epipolar_weight : float
         Weight (>= 0) of the epipolar residuals against the linear ones (px). 0 leaves the
         epipolar equations out: the estimate is then exactly 10+REL's. Default 3 (chosen
@@ -130,9 +142,7 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
                 "fundamental_matrix is required: pass the weakly calibrated F, "
                 "env.unwrapped.calibrate(seed=...).fundamental_matrix"
             )
-        fundamental = np.asarray(fundamental_matrix, dtype=float)
-        if fundamental.shape != (3, 3) or not np.isfinite(fundamental).all() or not fundamental.any():
-            raise ValueError(f"fundamental_matrix must be a finite non-zero 3 x 3 matrix, got {fundamental_matrix!r}")
+        fundamental = per_env_value("fundamental_matrix", fundamental_matrix, _fundamental, item_ndim=2)
         super().__init__(
             n_moves, "reliable", among_last, "none", feature_error, reliable_increment, min_distance, rcond
         )
@@ -146,6 +156,9 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
         self.start = check_choice("start", start, STARTS)
         self.warm_iterations = check_integer("warm_iterations", warm_iterations, 1)
         self.warm_damping = check_number("warm_damping", warm_damping, 0.0)
+
+    #: Constructor parameters that take one value per env (a leading env axis).
+    per_env_parameters = ("fundamental_matrix",)
 
     def solve(self, joint_steps, feature_steps, indices, envs):
         """10+REL's (or the robust) solutions refined by LM on the linear and epipolar residuals."""
@@ -163,28 +176,44 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
         if self.epipolar_weight == 0.0:
             return linear
         rows = np.arange(self.n_envs) if envs is None else envs
+        selected = getattr(self, "_selected", None)
         if self.epipolar_moves == "selected":
             epipolar_indices = indices
+            # The moves of eq. 2 are the moves of eq. 20: the ones `update` has just gathered.
+            if selected is not None and selected[0] is indices:
+                epipolar_features = self.history.field(selected[1], "features_before")
+            else:
+                epipolar_features = self.history.gather("features_before", indices, rows)
         else:
             epipolar_indices = self.history.rows("sizes", rows)[:, None] - 1
+            epipolar_features = self.history.gather("features_before", epipolar_indices, rows)
         usable = np.isfinite(linear).all(axis=(1, 2))  # an unusable start stays NaN (rolled back)
         if not usable.all():
             if not usable.any():
                 return linear
-            joint_steps, feature_steps, epipolar_indices = (
+            joint_steps, feature_steps, epipolar_indices, epipolar_features = (
                 joint_steps[usable],
                 feature_steps[usable],
                 epipolar_indices[usable],
+                epipolar_features[usable],
             )
             rows, start = rows[usable], linear[usable]
         else:
             start = linear
+        fundamental = self.fundamental_matrix
+        if fundamental.ndim == 3:  # one F per env: those of the envs solved for
+            check_env_count("fundamental_matrix", fundamental, self.n_envs, item_ndim=2)
+            fundamental = fundamental[rows]
+        if self.epipolar_moves == "selected":
+            epipolar_joint_steps = joint_steps
+        else:
+            epipolar_joint_steps = self.history.gather("joint_steps", epipolar_indices, rows)
         problem = EpipolarProblem(
-            self.fundamental_matrix,
+            fundamental,
             joint_steps,
             feature_steps,
-            self.history.gather("joint_steps", epipolar_indices, rows),
-            self.history.gather("features_before", epipolar_indices, rows),
+            epipolar_joint_steps,
+            epipolar_features,
             self.epipolar_weight,
             self.epipolar_residual == "distance",
             epipolar_valid=epipolar_indices >= 0,
@@ -194,7 +223,8 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
             refined = problem.levenberg_marquardt(start, self.warm_iterations, damping=self.warm_damping, robust=robust)
         else:
             refined = problem.levenberg_marquardt(start, self.max_iterations, robust=robust)
-        refined = np.where(np.isfinite(refined).all(axis=(1, 2))[:, None, None], refined, start)
+        if not np.isfinite(refined).all():
+            refined = np.where(np.isfinite(refined).all(axis=(1, 2))[:, None, None], refined, start)
         if usable.all():
             return refined
         linear = linear.copy()
@@ -212,7 +242,8 @@ class EpipolarProblem:
 
     Parameters
     ----------
-    fundamental : ndarray (3, 3)
+    fundamental : ndarray (3, 3) or (B, 3, 3)
+        ``F``, the same for every env or one per env.
     joint_steps, feature_steps : ndarray (B, K, n), (B, K, m)
         The moves of eq. 2 (zero rows: padding).
     epipolar_joint_steps, epipolar_features : ndarray (B, E, n), (B, E, m)
@@ -245,22 +276,39 @@ class EpipolarProblem:
         self.joint_steps = joint_steps  # (B, K, n)
         # Feature rows grouped by point: (B, K, P, 4) with (u', v', u'', v'').
         self.feature_steps = self.by_point(feature_steps)
+        self._feature_steps_by_point = np.swapaxes(self.feature_steps, 1, 2)  # (B, P, K, 4)
         self.epipolar_joint_steps = epipolar_joint_steps  # (B, E, n)
+        # FUNDMAT writes eq. 20 for the moves of eq. 2 (``epipolar_moves="selected"``): the same
+        # arrays, so the predicted feature changes of both are one product.
+        self._shared_moves = epipolar_joint_steps is joint_steps or (
+            epipolar_joint_steps.shape == joint_steps.shape
+            and epipolar_joint_steps.strides == joint_steps.strides
+            and np.array_equal(epipolar_joint_steps, joint_steps)
+        )
         before = self.by_point(epipolar_features)  # (B, E, P, 4)
         ones = np.ones(before.shape[:-1] + (1,))
         camera1 = np.concatenate([before[..., :2], ones], axis=-1)  # [s'; 1]
         camera2 = np.concatenate([before[..., 2:], ones], axis=-1)  # [s''; 1]
         self.weight = float(weight)
-        self.block = fundamental[:2, :2]
+        # With one F per env (B, 3, 3), each env's F is broadcast over its moves or points (a
+        # leading axis of 1), so that every product is, matrix for matrix, a single env's.
+        per_env = np.ndim(fundamental) == 3
+        self.block = fundamental[:, None, :2, :2] if per_env else fundamental[:2, :2]  # F22: (B, 1, 2, 2) or (2, 2)
+        self._block_t = np.swapaxes(self.block, -1, -2)
+        to_image2 = np.swapaxes(fundamental[:, None, :2, :], -1, -2) if per_env else fundamental[:2, :].T
+        to_image1 = fundamental[:, None, :, :2] if per_env else fundamental[:, :2]
         # e = b^T F22 a + b . line2 + line1 . a, with a = J' dq, b = J'' dq.
-        self.line2 = camera1 @ fundamental[:2, :].T  # (B, E, P, 2): F [s'; 1], normal of the line in image 2
-        self.line1 = camera2 @ fundamental[:, :2]  # (B, E, P, 2): ([s''; 1]^T F)_{1:2}
-        scale = np.full(before.shape[:-1], float(weight))
+        self.line2 = camera1 @ to_image2  # (B, E, P, 2): F [s'; 1], normal of the line in image 2
+        self.line1 = camera2 @ to_image1  # (B, E, P, 2): ([s''; 1]^T F)_{1:2}
+        self._line1_by_point, self._line2_by_point = np.swapaxes(self.line1, 1, 2), np.swapaxes(self.line2, 1, 2)
         if distance:
-            scale = scale / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
+            scale = float(weight) / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
+        else:
+            scale = np.full(before.shape[:-1], float(weight))
         if epipolar_valid is not None:
             scale = np.where(epipolar_valid[:, :, None], scale, 0.0)
         self.scale = np.swapaxes(scale, 1, 2)  # (B, P, E)
+        self._gradient_scale = self.scale[..., None]
         self.linear_normal = np.swapaxes(joint_steps, 1, 2) @ joint_steps  # (B, n, n): each of the 4 rows' block of H
 
     def by_point(self, rows: np.ndarray) -> np.ndarray:
@@ -280,14 +328,19 @@ class EpipolarProblem:
 
     def residuals(self, grouped: np.ndarray):
         """Linear (B, P, K, 4) and scaled epipolar (B, P, E) residuals, and the epipolar gradients (B, P, E, 4)."""
-        linear = np.swapaxes(self.feature_steps, 1, 2) - np.einsum("bprc,bkc->bpkr", grouped, self.joint_steps)
-        predicted = np.einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
+        products = np.einsum("bprc,bkc->bpkr", grouped, self.joint_steps)  # (B, P, K, 4): G dq of each move
+        linear = self._feature_steps_by_point - products
+        if self._shared_moves:
+            predicted = products
+        else:
+            predicted = np.einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
         a, b = predicted[..., :2], predicted[..., 2:]
-        line1, line2 = np.swapaxes(self.line1, 1, 2), np.swapaxes(self.line2, 1, 2)  # (B, P, E, 2)
-        block_a = a @ self.block.T  # F22 a
-        epipolar = np.einsum("bper,bper->bpe", b, block_a + line2) + np.einsum("bper,bper->bpe", line1, a)
-        gradient = np.concatenate([b @ self.block + line1, block_a + line2], axis=-1)  # de/da, de/db
-        return linear, self.scale * epipolar, self.scale[..., None] * gradient
+        line1, line2 = self._line1_by_point, self._line2_by_point  # (B, P, E, 2)
+        block_a = a @ self._block_t  # F22 a
+        de_db = block_a + line2
+        epipolar = np.einsum("bper,bper->bpe", b, de_db) + np.einsum("bper,bper->bpe", line1, a)
+        gradient = np.concatenate([b @ self.block + line1, de_db], axis=-1)  # de/da, de/db
+        return linear, self.scale * epipolar, self._gradient_scale * gradient
 
     def cost(self, grouped: np.ndarray) -> np.ndarray:
         """Half the sum of squared residuals, per env and point (B, P)."""
@@ -321,7 +374,6 @@ class EpipolarProblem:
         """
         n = self.n_joints
         size = 4 * n
-        diagonal_index = np.arange(size)
         grouped = self.jacobian_by_point(initial)
         envs, points = grouped.shape[:2]
         # The linear residuals' Gauss-Newton matrix is I_4 (x) dQ^T dQ for every point.
@@ -331,40 +383,87 @@ class EpipolarProblem:
         damping = np.full((envs, points), float(damping))
         done = np.zeros((envs, points), bool)  # points whose cost has stopped changing
         running = np.ones(envs, bool)  # envs with a point whose cost still changes
-        self.iterations = np.zeros(envs, int)
+        iterations = np.zeros(envs, int)
+        problem = self  # the problems of the envs still running (all of them until one stops)
+        final = positions = None  # once an env has stopped: the batch's estimates, and the running envs' rows
+        epipolar_steps = self.epipolar_joint_steps[:, None, :, None, :]
         for _ in range(max_iterations):
-            self.iterations = self.iterations + running
-            # Rows of the residual Jacobian of the epipolar equations: c * outer(de/dG_row, dq).
-            rows = (gradient[..., :, None] * self.epipolar_joint_steps[:, None, :, None, :]).reshape(
-                envs, points, -1, size
-            )  # (B, P, E, 4n)
-            if robust is None:
-                normal = linear_normal + np.swapaxes(rows, 2, 3) @ rows
-                descent = np.einsum("bpkr,bkc->bprc", linear, self.joint_steps).reshape(envs, points, size)
-                descent = descent - np.einsum("bpei,bpe->bpi", rows, epipolar)
+            if not running.all():  # iterate on the envs still running only (each env's problem is its own)
+                if final is None:
+                    final, positions = grouped.copy(), np.arange(envs)
+                else:
+                    final[positions] = grouped
+                active = np.flatnonzero(running)
+                positions, problem = positions[active], problem._restricted(active)
+                grouped, linear, epipolar = grouped[active], linear[active], epipolar[active]
+                gradient, linear_normal = gradient[active], linear_normal[active]
+                cost, damping, done, running = cost[active], damping[active], done[active], running[active]
+                epipolar_steps = problem.epipolar_joint_steps[:, None, :, None, :]
+                envs = len(active)
+            if positions is None:
+                iterations += 1
             else:
-                normal, descent = self._weighted_normal(linear, epipolar, rows, robust)
-            diagonal = np.maximum(normal[..., diagonal_index, diagonal_index], 1e-12)
-            normal[..., diagonal_index, diagonal_index] += damping[..., None] * diagonal
+                iterations[positions] += 1
+            # Rows of the residual Jacobian of the epipolar equations: c * outer(de/dG_row, dq).
+            rows = (gradient[..., :, None] * epipolar_steps).reshape(envs, points, -1, size)  # (B, P, E, 4n)
+            if robust is None:
+                normal = np.swapaxes(rows, 2, 3) @ rows
+                normal += linear_normal
+                descent = np.einsum("bpkr,bkc->bprc", linear, problem.joint_steps).reshape(envs, points, size)
+                descent -= np.einsum("bpei,bpe->bpi", rows, epipolar)
+            else:
+                normal, descent = problem._weighted_normal(linear, epipolar, rows, robust)
+            diagonal = np.einsum("...ii->...i", normal)  # a view: Marquardt's damping is added in place
+            diagonal += damping[..., None] * np.maximum(diagonal, 1e-12)
             step = np.linalg.solve(normal, descent[..., None])[..., 0]
             trial = grouped + step.reshape(envs, points, 4, n)
-            trial_linear, trial_epipolar, trial_gradient = self.residuals(trial)
-            trial_cost = self._cost(trial_linear, trial_epipolar, robust)
-            better = (trial_cost < cost) & running[:, None]
-            grouped = np.where(better[..., None, None], trial, grouped)
-            linear = np.where(better[..., None, None], trial_linear, linear)
-            epipolar = np.where(better[..., None], trial_epipolar, epipolar)
-            gradient = np.where(better[..., None, None], trial_gradient, gradient)
-            done |= better & (cost - trial_cost <= tolerance * cost)
-            cost = np.where(better, trial_cost, cost)
-            # Bounded so that a point rejecting step after step cannot overflow it.
-            damping = np.where(
-                better, damping * 0.1, np.where(running[:, None], np.minimum(damping * 10.0, 1e16), damping)
-            )
+            trial_linear, trial_epipolar, trial_gradient = problem.residuals(trial)
+            trial_cost = problem._cost(trial_linear, trial_epipolar, robust)
+            better = trial_cost < cost
+            if better.all():  # the common case: every point accepts its step
+                grouped, linear, epipolar, gradient = trial, trial_linear, trial_epipolar, trial_gradient
+                done |= cost - trial_cost <= tolerance * cost
+                cost = trial_cost
+                damping = damping * 0.1
+            else:
+                grouped = np.where(better[..., None, None], trial, grouped)
+                linear = np.where(better[..., None, None], trial_linear, linear)
+                epipolar = np.where(better[..., None], trial_epipolar, epipolar)
+                gradient = np.where(better[..., None, None], trial_gradient, gradient)
+                done |= better & (cost - trial_cost <= tolerance * cost)
+                cost = np.where(better, trial_cost, cost)
+                # Bounded so that a point rejecting step after step cannot overflow it.
+                damping = np.where(better, damping * 0.1, np.minimum(damping * 10.0, 1e16))
             running &= ~done.all(axis=1)
             if not running.any():
                 break
+        self.iterations = iterations
+        if final is not None:
+            final[positions] = grouped
+            grouped = final
         return self.jacobian_from_points(grouped)
+
+    def _restricted(self, envs: np.ndarray) -> EpipolarProblem:
+        """The problems of the envs ``envs`` (indices) alone, every per-env array indexed: the LM's running envs."""
+        part = copy.copy(self)
+        for name in self._PER_ENV + (("block", "_block_t") if self.block.ndim == 4 else ()):  # F per env or not
+            setattr(part, name, getattr(self, name)[envs])
+        return part
+
+    #: The attributes with a leading env axis (:meth:`_restricted`).
+    _PER_ENV = (
+        "joint_steps",
+        "feature_steps",
+        "_feature_steps_by_point",
+        "epipolar_joint_steps",
+        "line1",
+        "line2",
+        "_line1_by_point",
+        "_line2_by_point",
+        "scale",
+        "_gradient_scale",
+        "linear_normal",
+    )
 
     def _weighted_normal(self, linear, epipolar, rows, robust):
         """Gauss-Newton matrices (B, P, 4n, 4n) and descents (B, P, 4n) with the IRLS weights of the residuals."""

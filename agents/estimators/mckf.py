@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.batch import env_rows, per_env_value
 from agents.estimators.base import MIN_JOINT_STEP, Move
 from agents.estimators.kalman import (
     DEFAULT_FEATURE_NOISE_STD,
@@ -27,6 +28,18 @@ DEFAULT_TOLERANCE = 1e-6
 #: of 6.4 (its variance inflated 1e9 times, so that it hardly counts), keeping the inflated
 #: covariances finite and the innovation covariance invertible.
 MIN_WEIGHT = 1e-9
+
+
+def _positive_noise_std(name: str, value) -> float:
+    """A feature noise level (px, > 0): MCKF whitens the innovations by it."""
+    return check_number(name, value, 0.0, None, low_open=True, unit="px")
+
+
+def _whiten(residuals: np.ndarray, whitener: np.ndarray, per_env: bool) -> np.ndarray:
+    """``B_r^-1 r`` of each env's residual (k, m): one whitener (m, m) for all, or one per env (k, m, m)."""
+    if per_env:
+        return (whitener @ residuals[:, :, None])[:, :, 0]
+    return residuals @ whitener.T
 
 
 class MCKFEstimator(KalmanEstimator):
@@ -73,7 +86,10 @@ class MCKFEstimator(KalmanEstimator):
     Attributes
     ----------
     x, P, K, J
-        As for KALMAN (``K`` is the last iteration's ``K~``).
+        As for KALMAN, in its two layouts: with every covariance a number (the default) ``P``
+        is (N, m, n, n) and ``K`` (N, m, n), one block per row of J (every matrix of the update
+        is then block-diagonal and it runs row by row, see ``_update_rows``); with a matrix,
+        (N, mn, mn) and (N, mn, m). ``K`` is the last iteration's ``K~``.
     weights : ndarray (N, mn + m)
         Per env, the kernel weights of the last update's last iteration (state entries, then
         feature rows).
@@ -103,7 +119,7 @@ class MCKFEstimator(KalmanEstimator):
         self.max_iterations = check_integer("max_iterations", max_iterations, 1)
         self.tolerance = check_number("tolerance", tolerance, 0.0, None, low_open=True)
         if measurement_noise is None:
-            check_number("feature_noise_std", feature_noise_std, 0.0, None, low_open=True, unit="px")
+            per_env_value("feature_noise_std", feature_noise_std, _positive_noise_std)
         super().__init__(feature_noise_std, measurement_noise, process_noise, initial_covariance)
 
     state = ("J", "x", "P", "K", "weights", "iterations")
@@ -124,8 +140,94 @@ class MCKFEstimator(KalmanEstimator):
             self._measurement_whitener = np.linalg.inv(self._measurement_factor)  # B_r^-1, lower triangular
         self.put("iterations", envs, np.zeros(len(jacobian), int), fill=0)
 
-    def update(self, move: Move, envs=None) -> np.ndarray:
-        """One predict step and the fixed-point measurement update for ``move`` in each env of ``envs``."""
+    def _update_rows(self, move: Move, envs) -> None:
+        """The rows layout's fixed-point update: every matrix of the full one is block-diagonal.
+
+        With ``P- = blockdiag(P_i-)`` and ``R_upsilon = r I``: ``B_p = blockdiag(B_i)`` (the
+        Cholesky factor of each block), ``B_r = sqrt(r) I``, so ``e_x``, ``P~`` and ``K~`` split
+        into rows, ``K~_i = P~_i dq / (dq^T P~_i dq + r / w_y,i)``, and the Joseph form too. Only
+        the stopping rule couples the rows of an env: ``||x_{t+1} - x_t|| <= tolerance ||x_t||``
+        on the whole state, as in the full layout (Chen et al.'s), so that both give the same
+        iterates.
+        """
+        jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
+        joint_step = move.joint_step
+        count, m, n = jacobian.shape
+        moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
+        predicted = covariance + float(self.process_noise) * np.eye(n)  # (k, m, n, n)
+        # A tiny move, or a predicted covariance that is not positive definite, leaves the env as it was.
+        factorable = moved & np.isfinite(predicted).all(axis=(1, 2, 3))
+        if not factorable.any():
+            return
+        state_factor, factorable = _cholesky_rows(
+            np.where(factorable[:, None, None, None], predicted, np.eye(n)), factorable
+        )
+        measurement = self._row_variance(envs)
+        root = np.sqrt(measurement)  # B_r = sqrt(r) I
+        feature_step = move.feature_step
+        innovation = feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
+        factorable &= np.isfinite(innovation).all(axis=1)  # a corrupted measurement: the env is left as it was
+        innovation = np.where(factorable[:, None], innovation, 0.0)
+        # P~_i dq = B_i W_i^-1 B_i^T dq and dq^T P~_i dq = sum_j (B_i^T dq)_j^2 / w_ij: with
+        # u_i = B_i^T dq, fixed over the iterations, P~_i is never formed.
+        projected = np.einsum("erji,ej->eri", state_factor, joint_step)  # u_i, (k, m, n)
+        state_weights = np.ones((count, m, n))
+        estimate = jacobian
+        running = factorable.copy()  # envs whose fixed point has not converged yet
+        iterations = np.zeros(count, int)
+        gain = np.zeros((count, m, n))
+        measurement_weights = np.ones((count, m))
+        for iteration in range(1, self.max_iterations + 1):
+            # Residuals of the current estimate, whitened (the prior's is zero at the start).
+            if iteration == 1:
+                measurement_residual = innovation / root
+                new_state_weights = state_weights
+            else:
+                new_state_weights = self._kernel(_forward_substitution(state_factor, jacobian - estimate))
+                measurement_residual = (feature_step - np.einsum("erc,ec->er", estimate, joint_step)) / root
+            new_measurement_weights = self._kernel(measurement_residual)
+            weighted = projected / new_state_weights
+            spread = np.einsum("erij,erj->eri", state_factor, weighted)  # P~_i dq, (k, m, n)
+            prior_variance = np.einsum("eri,eri->er", projected, weighted)  # dq^T P~_i dq
+            new_gain = spread / (prior_variance + measurement / new_measurement_weights)[..., None]
+            new_estimate = jacobian + new_gain * innovation[..., None]
+            change = _norms(new_estimate - estimate)
+            # Only the envs still iterating take the new iterate: each env stops at its own fixed point.
+            if running.all():
+                estimate, gain, state_weights = new_estimate, new_gain, new_state_weights
+                measurement_weights, iterations = new_measurement_weights, np.full(count, iteration)
+            else:
+                estimate = np.where(running[:, None, None], new_estimate, estimate)
+                gain = np.where(running[:, None, None], new_gain, gain)
+                state_weights = np.where(running[:, None, None], new_state_weights, state_weights)
+                measurement_weights = np.where(running[:, None], new_measurement_weights, measurement_weights)
+                iterations = np.where(running, iteration, iterations)
+            running &= ~(change <= self.tolerance * _norms(estimate))
+            if not running.any():
+                break
+        # Joseph form with the nominal r, per row (s_i = P_i- dq):
+        # P_i- - K_i s_i^T - s_i K_i^T + (dq^T s_i + r) K_i K_i^T.
+        spread = np.einsum("erij,ej->eri", predicted, joint_step)
+        nominal = np.einsum("eri,ei->er", spread, joint_step) + measurement
+        gain_spread = gain[..., :, None] * spread[..., None, :]
+        new_covariance = (
+            predicted
+            - gain_spread
+            - np.swapaxes(gain_spread, -1, -2)
+            + nominal[..., None, None] * gain[..., :, None] * gain[..., None, :]
+        )
+        weights = np.concatenate([state_weights.reshape(count, m * n), measurement_weights], axis=1)
+        self._commit(
+            envs,
+            factorable,
+            estimate.reshape(count, m * n),
+            new_covariance,
+            gain,
+            {"weights": weights, "iterations": iterations},
+        )
+
+    def _update_full(self, move: Move, envs) -> None:
+        """The full layout's fixed-point update: (mn x mn) covariances, (m x m) systems."""
         jacobian, prior, covariance = self.rows("J", envs), self.rows("x", envs), self.rows("P", envs)
         joint_step = move.joint_step
         count, m, n = jacobian.shape
@@ -135,16 +237,19 @@ class MCKFEstimator(KalmanEstimator):
         # A tiny move, or a predicted covariance that is not positive definite, leaves the env as it was.
         factorable = moved & np.isfinite(predicted).all(axis=(1, 2))
         if not factorable.any():
-            return self.J
+            return
         state_factor, factorable = _cholesky_rows(
             np.where(factorable[:, None, None], predicted, np.eye(size)), factorable
         )
-        measurement_factor, whitener = self._measurement_factor, self._measurement_whitener
+        # B_r and B_r^-1 of each env (one for all, or one per env with per-env feature_noise_std).
+        measurement_factor = env_rows(self._measurement_factor, envs, 2)
+        whitener = env_rows(self._measurement_whitener, envs, 2)
+        per_env = whitener.ndim == 3
         feature_step = move.feature_step
         innovation = feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
         factorable &= np.isfinite(innovation).all(axis=1)  # a corrupted measurement: the env is left as it was
         innovation = np.where(factorable[:, None], innovation, 0.0)
-        whitened_innovation = innovation @ whitener.T
+        whitened_innovation = _whiten(innovation, whitener, per_env)
         state_weights = np.ones((count, size))
         estimate = prior
         running = factorable.copy()  # envs whose fixed point has not converged yet
@@ -160,10 +265,12 @@ class MCKFEstimator(KalmanEstimator):
                 state_residual = np.linalg.solve(state_factor, (prior - estimate)[:, :, None])[:, :, 0]
                 new_state_weights = self._kernel(state_residual)
                 residual = feature_step - np.einsum("erc,ec->er", estimate.reshape(count, m, n), joint_step)
-                measurement_residual = residual @ whitener.T
+                measurement_residual = _whiten(residual, whitener, per_env)
             new_measurement_weights = self._kernel(measurement_residual)
             inflated_state = (state_factor / new_state_weights[:, None, :]) @ np.swapaxes(state_factor, 1, 2)
-            inflated_measurement = (measurement_factor / new_measurement_weights[:, None, :]) @ measurement_factor.T
+            inflated_measurement = (measurement_factor / new_measurement_weights[:, None, :]) @ np.swapaxes(
+                measurement_factor, -1, -2
+            )
             c_p = np.einsum("ec,eacb->eab", joint_step, inflated_state.reshape(count, m, n, size))  # C P~
             innovation_covariance = np.einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step)
             new_gain = np.swapaxes(np.linalg.solve(innovation_covariance + inflated_measurement, c_p), 1, 2)
@@ -182,32 +289,42 @@ class MCKFEstimator(KalmanEstimator):
         # never formed: P- - K C P- - (K C P-)^T + K (C P- C^T + R_upsilon) K^T.
         c_predicted = np.einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, size))  # C P-
         gain_c_p = gain @ c_predicted
-        nominal = np.einsum("eabc,ec->eab", c_predicted.reshape(count, m, m, n), joint_step) + self.R_upsilon
+        nominal = np.einsum("eabc,ec->eab", c_predicted.reshape(count, m, m, n), joint_step) + env_rows(
+            self.R_upsilon, envs, 2
+        )
         new_covariance = predicted - gain_c_p - np.swapaxes(gain_c_p, 1, 2) + gain @ nominal @ np.swapaxes(gain, 1, 2)
-        keep = ~factorable | ~(np.isfinite(estimate).all(axis=1) & np.isfinite(new_covariance).all(axis=(1, 2)))
-        old_K = self.rows("K", envs) if self.K is not None else np.full_like(gain, np.nan)
-        old_weights = self.rows("weights", envs) if self.weights is not None else np.full((count, size + m), np.nan)
-        new_covariance = 0.5 * (new_covariance + np.swapaxes(new_covariance, 1, 2))
-        self.put("x", envs, np.where(keep[:, None], prior, estimate))
-        self.put("P", envs, np.where(keep[:, None, None], covariance, new_covariance))
-        self.put("K", envs, np.where(keep[:, None, None], old_K, gain))
         weights = np.concatenate([state_weights, measurement_weights], axis=1)
-        self.put("weights", envs, np.where(keep[:, None], old_weights, weights))
-        self.put("iterations", envs, np.where(keep, self.rows("iterations", envs), iterations))
-        self.put("J", envs, self.rows("x", envs).reshape(count, m, n))
-        return self.J
+        self._commit(envs, factorable, estimate, new_covariance, gain, {"weights": weights, "iterations": iterations})
 
     def _kernel(self, whitened: np.ndarray) -> np.ndarray:
         """Gaussian kernel weights ``exp(-e^2 / (2 sigma^2))``, floored at :data:`MIN_WEIGHT`."""
         return np.maximum(np.exp(-0.5 * (whitened / self.kernel_width) ** 2), MIN_WEIGHT)
 
 
+def _norms(values: np.ndarray) -> np.ndarray:
+    """Per env, the Euclidean norm of all of ``values`` (k, ...), as ``np.linalg.norm`` of the rows takes it."""
+    return np.sqrt(np.add.reduce((values * values).reshape(len(values), -1), axis=1))
+
+
+def _forward_substitution(lower: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """``lower^-1 right`` for stacked lower-triangular ``lower`` (..., n, n) and ``right`` (..., n).
+
+    Column by column (n steps, each over the whole stack): ``np.linalg.solve`` on a stack of
+    small matrices costs about a millisecond per call for 64 envs x 20 rows.
+    """
+    solution = np.empty_like(right)
+    for index in range(right.shape[-1]):
+        known = np.einsum("...j,...j->...", lower[..., index, :index], solution[..., :index])
+        solution[..., index] = (right[..., index] - known) / lower[..., index, index]
+    return solution
+
+
 def _cholesky_rows(matrices: np.ndarray, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cholesky factors of a batch (k, d, d), and ``usable`` cleared where a matrix is not positive definite."""
+    """Cholesky factors of a batch (k, ..., d, d); ``usable`` (k,) cleared where an env's is not positive definite."""
     try:
         return np.linalg.cholesky(matrices), usable
     except np.linalg.LinAlgError:  # rare: find the culprits one by one
-        factors = np.broadcast_to(np.eye(matrices.shape[1]), matrices.shape).copy()
+        factors = np.broadcast_to(np.eye(matrices.shape[-1]), matrices.shape).copy()
         usable = usable.copy()
         for row in np.flatnonzero(usable):
             try:

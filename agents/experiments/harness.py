@@ -23,7 +23,7 @@ import agents
 import vs_gym  # noqa: F401  (registers the environments)
 from agents.laws import LAWS
 from vs_gym.imaging import FEATURE_MODES
-from vs_gym.metrics import EpisodeRecorder, noise_free_index_0, summarize
+from vs_gym.metrics import BatchEpisodeRecorder, EpisodeRecorder, noise_free_index_0, summarize
 from vs_gym.noise import make_noise
 from vs_gym.validation import parse_spec
 
@@ -151,6 +151,15 @@ def sb3_points(name: str) -> int | None:
     return int(description["points"])
 
 
+def sb3_stage_mismatch(name: str, env_options: dict) -> str | None:
+    """How the stage of ``env_options`` differs from the one a saved policy was trained on (None: it can drive it)."""
+    from agents.sb3_agent import stage_mismatch
+    from vs_gym.stage import Stage
+
+    stage = env_options.get("stage") or Stage()
+    return stage_mismatch(describe_sb3(name), stage.lower_array, stage.upper_array)
+
+
 def sb3_is_residual(name: str) -> bool:
     """Whether an ``SB3:PATH`` entry is a residual run (a policy on a classical base, ``--residual-on``)."""
     return is_sb3_spec(name) and bool(describe_sb3(name).get("residual"))
@@ -253,9 +262,10 @@ def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, **options
     law : str
         Control-law spec of classical agents (:func:`agents.laws.make_law`): ``"predictive"``
         (paper eq. 11), ``"proportional"``, ``"filtered(window=10)"``, ...
-    seed : int
+    seed : int or sequence of int
         Seed of the run; the context's weak calibration of ``F`` and noise measurement are drawn
-        from streams derived from it, so every agent of a run gets the same context.
+        from streams derived from it, so every agent of a run gets the same context. For a
+        vector env, one seed per env (the batch's context holds each run's measured values).
     **options
         Further agent options, passed to :func:`agents.make` unchanged.
 
@@ -372,8 +382,8 @@ def run_episode(
         episode_start = False
         estimate = _jacobian_in_use(agent)
         if estimate is not None:
-            truth = unwrapped.true_jacobian()  # at the pose the estimate was used at
-            tally.add_estimate(estimate, truth, _move_condition(agent))
+            # The truth at this pose is computed after the episode, from the poses (Tally.result).
+            tally.add_estimate(estimate, unwrapped.joints, _move_condition(agent))
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if not np.isfinite(action).all():
             tally.reasons.append(f"non-finite action at step {tally.steps + 1}")
@@ -388,20 +398,48 @@ def run_episode(
     return tally.result(recorder, unwrapped, runaway_feature_error_px, predict_time, env_time)
 
 
+def _rows_in_memory_order(rows: np.ndarray) -> np.ndarray:
+    """Each row of ``rows`` (T, ...) flattened as ``row.ravel(order="K")`` flattens it: (T, size)."""
+    axes = sorted(range(1, rows.ndim), key=lambda axis: -abs(rows.strides[axis]))
+    return np.transpose(rows, (0, *axes)).reshape(len(rows), -1)
+
+
 class _Tally:
     """What one episode counts as it goes (the one scoring of a run, single or in a batch)."""
 
     def __init__(self):
         self.reasons: list[str] = []
-        self.jacobian_errors: list[float] = []
+        self.estimates: list[np.ndarray] = []
+        self.poses: list[np.ndarray] = []
         self.move_conditions: list[float] = []
         self.steps = self.runaway_steps = self.clipped_steps = 0
         self.feature_errors: list[float] = []
 
-    def add_estimate(self, estimate: np.ndarray, truth: np.ndarray, condition: float) -> None:
-        """The estimate used for a step against the true Jacobian at that pose, and its move condition."""
-        self.jacobian_errors.append(float(np.linalg.norm(estimate - truth) / np.linalg.norm(truth)))
+    def add_estimate(self, estimate: np.ndarray, joints: np.ndarray, condition: float) -> None:
+        """The estimate used for a step, the joints (mm, deg, deg) it was used at, and its move condition.
+
+        The true Jacobians at those poses are computed once, after the episode
+        (:meth:`jacobian_errors`): one batched call instead of one per step.
+        """
+        self.estimates.append(estimate)
+        self.poses.append(joints)
         self.move_conditions.append(condition)
+
+    def jacobian_errors(self, rig) -> list[float]:
+        """``||J_hat - J||_F / ||J||_F`` of every estimate, ``J`` the rig's true Jacobian at its pose.
+
+        ``rig.jacobian_many`` gives each row exactly ``rig.jacobian`` of that pose, and each
+        norm is the ``dot`` of the row flattened in its memory order, as ``np.linalg.norm``
+        takes it of one step's arrays (``ravel(order="K")``; another order rounds differently),
+        so the errors are bit for bit those of a per-step ``norm(estimate - truth) / norm(truth)``.
+        """
+        if not self.estimates:
+            return []
+        truths = rig.jacobian_many(np.array(self.poses))
+        differences = _rows_in_memory_order(np.array(self.estimates) - truths)
+        truths = _rows_in_memory_order(truths)
+        errors = np.sqrt(np.vecdot(differences, differences)) / np.sqrt(np.vecdot(truths, truths))
+        return errors.tolist()
 
     def add_step(self, clipped, feature_error, termination_reason) -> None:
         """One env step: whether it was clipped, its mean centroid error (px), why the episode ended."""
@@ -428,7 +466,7 @@ class _Tally:
         completed = scores["tracking_steps"] == unwrapped.n_trajectories * unwrapped.points_per_trajectory
         return {
             **scores,
-            **jacobian_summary(self.jacobian_errors, self.move_conditions),
+            **jacobian_summary(self.jacobian_errors(unwrapped.rig), self.move_conditions),
             "completed": bool(completed),
             "failures": int(bool(reasons)),
             "failure_reason": "; ".join(reasons),
@@ -466,12 +504,13 @@ def batched_agents_available() -> bool:
 def supports_batch(spec: str, law: str = "predictive") -> bool:
     """Whether agent ``spec`` can run the seeds of a cell as one batched episode, with the records of single ones.
 
-    True for a classical agent of the registry whose estimator is filled from the context only
-    through fields that are the same for every seed (:data:`SEED_FREE_CONTEXT_FIELDS`: the step
-    limit, the feature count, the privileged channels), when the native vector env and batched
-    agents are installed. False for saved policies, for factories of unknown needs (a user's
-    plain function) and for estimators that read the seed's weak calibration or measured noise
-    (FUNDMAT, KALMAN, MCKF, ...): one batched agent has one context, and theirs differ by seed.
+    True for a classical agent of the registry whose estimator takes from the context only
+    fields that are the same for every seed (:data:`SEED_FREE_CONTEXT_FIELDS`: the step
+    limit, the feature count, the privileged channels) or fields it takes one per env
+    (``per_env_parameters`` of its class: KALMAN's measured noise, FUNDMAT's calibrated ``F``),
+    when the native vector env and batched agents are installed. The batch's context then
+    holds each seed's measured values (``AgentContext.from_env(vector_env, seed=seeds)``).
+    False for saved policies and for factories of unknown needs (a user's plain function).
     """
     if not (vector_env_available() and batched_agents_available()):
         return False
@@ -483,7 +522,8 @@ def supports_batch(spec: str, law: str = "predictive") -> bool:
     fields = getattr(factory, "from_context", None)
     if not isinstance(factory, registry.EstimatorFactory) or fields is None:
         return False
-    return set(fields.values()) <= SEED_FREE_CONTEXT_FIELDS
+    per_env = set(getattr(factory.estimator, "per_env_parameters", ()))
+    return all(field in SEED_FREE_CONTEXT_FIELDS or parameter in per_env for parameter, field in fields.items())
 
 
 def make_vector_env(
@@ -558,16 +598,22 @@ def run_batched_episodes(
     seeds = [int(seed) for seed in seeds]
     count = len(seeds)
     single = env.env.unwrapped  # the vector env's single env: its rig, trajectories, references
-    recorders = [EpisodeRecorder(single.n_trajectories) for _ in range(count)]
+    recorder = BatchEpisodeRecorder(count, single.n_trajectories)
     tallies = [_Tally() for _ in range(count)]
+    # What every step counts, batch-wide (split env by env after the episode): the envs still
+    # counted with their clipped flags and mean centroid errors; the envs whose estimate was
+    # used, with it, the pose it was used at and its move condition.
+    counted, clipped, feature_errors = [], [], []
+    estimated, estimates_used, poses_used, conditions_used = [], [], [], []
+    steps = np.zeros(count, dtype=np.int64)
     predict_time, env_time = np.zeros(count), np.zeros(count)
     started = time.perf_counter()
     observation, info = env.reset(seed=seeds)
     env_time += (time.perf_counter() - started) / count
     running = np.ones(count, dtype=bool)
-    for index in range(count):
-        recorders[index].record(observation, info, env_index=index)
-        if on_step is not None:
+    recorder.record(observation, info)
+    if on_step is not None:
+        for index in range(count):
             on_step(index, observation, info)
     episode_start = np.ones(count, dtype=bool)
     while running.any():
@@ -579,15 +625,15 @@ def run_batched_episodes(
         predict_time[running] += (time.perf_counter() - started) / running.sum()
         episode_start = np.zeros(count, dtype=bool)
         estimates = agent.jacobian_estimates()
-        if any(estimates[index] is not None for index in np.flatnonzero(running)):
-            truths = env.true_jacobian()  # at the poses the estimates were used at
-            conditions = agent.move_conditions()
-            for index in np.flatnonzero(running):
-                if estimates[index] is not None:
-                    tallies[index].add_estimate(np.asarray(estimates[index], float), truths[index], conditions[index])
+        rows = [index for index in np.flatnonzero(running) if estimates[index] is not None]
+        if rows:
+            estimated.append(np.array(rows))
+            estimates_used.append(np.array([estimates[index] for index in rows], dtype=float))
+            poses_used.append(env.joints[rows])  # the truths at these poses come after the episode
+            conditions_used.append(np.array(agent.move_conditions(), dtype=float)[rows])
         actions = np.array(actions, dtype=np.float64).reshape(count, -1)
         for index in np.flatnonzero(running & ~np.isfinite(actions).all(axis=1)):
-            tallies[index].reasons.append(f"non-finite action at step {tallies[index].steps + 1}")
+            tallies[index].reasons.append(f"non-finite action at step {steps[index] + 1}")
             running[index] = False
         if not running.any():
             break
@@ -595,19 +641,54 @@ def run_batched_episodes(
         started = time.perf_counter()
         observation, _, terminated, truncated, info = env.step(actions)
         env_time[running] += (time.perf_counter() - started) / running.sum()
-        reasons = info.get("termination_reason")
-        has_reason = info.get("_termination_reason", np.zeros(count, dtype=bool))
-        for index in np.flatnonzero(running):
-            recorders[index].record(observation, info, env_index=index)
-            if on_step is not None:
+        steps += running
+        rows = np.flatnonzero(running)
+        counted.append(rows)
+        clipped.append(np.asarray(info["step_clipped"], dtype=bool)[rows])
+        feature_errors.append(np.asarray(info["feature_error"], dtype=float)[rows])
+        recorder.record(observation, info, running)
+        if on_step is not None:
+            for index in rows:
                 on_step(index, observation, info)
-            reason = reasons[index] if has_reason[index] else None
-            tallies[index].add_step(info["step_clipped"][index], info["feature_error"][index], reason)
+        has_reason = info.get("_termination_reason")
+        if has_reason is not None:
+            for index in np.flatnonzero(running & has_reason):
+                tallies[index].reasons.append(f"{info['termination_reason'][index]} at step {steps[index]}")
         running &= ~(np.asarray(terminated) | np.asarray(truncated))
+    _split_by_env(tallies, counted, clipped, feature_errors, estimated, estimates_used, poses_used, conditions_used)
     return [
-        tally.result(recorder, single, runaway_feature_error_px, float(predict), float(stepping))
-        for tally, recorder, predict, stepping in zip(tallies, recorders, predict_time, env_time, strict=True)
+        tally.result(_EnvLog(recorder, index), single, runaway_feature_error_px, float(predict), float(stepping))
+        for index, (tally, predict, stepping) in enumerate(zip(tallies, predict_time, env_time, strict=True))
     ]
+
+
+def _split_by_env(tallies, counted, clipped, feature_errors, estimated, estimates, poses, conditions) -> None:
+    """Fill each env's tally from what the steps of a batch counted (see :func:`run_batched_episodes`)."""
+    if counted:
+        envs, clipped, feature_errors = (np.concatenate(values) for values in (counted, clipped, feature_errors))
+        for index, tally in enumerate(tallies):
+            mine = envs == index
+            tally.steps = int(mine.sum())
+            tally.clipped_steps = int(clipped[mine].sum())
+            tally.feature_errors = feature_errors[mine].tolist()
+    if estimated:
+        envs, estimates, poses, conditions = (
+            np.concatenate(values) for values in (estimated, estimates, poses, conditions)
+        )
+        for index, tally in enumerate(tallies):
+            mine = envs == index
+            tally.estimates, tally.poses = list(estimates[mine]), list(poses[mine])
+            tally.move_conditions = conditions[mine].tolist()
+
+
+class _EnvLog:
+    """One env's view of a :class:`~vs_gym.metrics.BatchEpisodeRecorder`, as :meth:`_Tally.result` reads a recorder."""
+
+    def __init__(self, recorder, index: int):
+        self.recorder, self.index = recorder, index
+
+    def log(self):
+        return self.recorder.log(self.index)
 
 
 def check_law(law: str) -> str:
