@@ -346,9 +346,7 @@ class ServoAgent(Agent):
         else:
             has_previous = None  # every env has a previous observation: no masks
         previous_joints, previous_features, previous_desired = previous
-        move = Move(
-            joints - previous_joints, features - previous_features, previous_joints, joints, previous_features, features
-        )
+        move = Move.between(previous_joints, previous_features, joints, features)
         ready = estimator.ready
         updating = ready if has_previous is None else has_previous & ready
         if updating.all():
