@@ -268,3 +268,58 @@ def test_a_batch_recorder_gives_each_env_the_log_of_its_own_recorder():
     assert len(batch.log(2).features) < len(batch.log(1).features)
     with pytest.raises(ValueError, match="before tracking started"):
         BatchEpisodeRecorder(2, 1).log(0)
+
+
+@needs_batches
+@pytest.mark.parametrize(("name", "points"), [("3+REL", 2), ("10LASTW", 3), ("FUNDMAT", 4), ("RLS", 5), ("ORACLE", 3)])
+def test_the_estimators_arrays_give_the_per_step_readings_of_estimates_and_move_conditions(monkeypatch, name, points):
+    """The harness reads the library's agents through their estimator's arrays (move conditions after the
+    episode); the reference is the public per-step interface (``jacobian_estimates()``,
+    ``move_conditions()`` after every ``predict``), which a wrapper agent is read through."""
+    summarised = []
+    summary = harness.jacobian_summary
+    monkeypatch.setattr(
+        harness,
+        "jacobian_summary",
+        lambda errors, conditions: summarised.append((errors, conditions)) or summary(errors, conditions),
+    )
+    seeds = [3, 4, 5]
+    env = harness.make_env(points, "0.5", n_trajectories=3)
+    fast = harness.run_episode(env, harness.make_agent(name, env, seed=seeds[0]), seeds[0])
+    reference = harness.run_episode(env, Recording(harness.make_agent(name, env, seed=seeds[0])), seeds[0])
+    assert_same_records([fast], [reference])
+    (errors, conditions), (their_errors, their_conditions) = summarised
+    assert len(errors) > 50 and errors == their_errors
+    np.testing.assert_array_equal(conditions, their_conditions)  # NaN where there is no move set
+    has_move_set = name not in ("RLS", "ORACLE")
+    assert np.isfinite(conditions).any() == has_move_set
+    summarised.clear()
+    vector = harness.make_vector_env(len(seeds), points, "0.5", n_trajectories=3)
+    fast = harness.run_batched_episodes(vector, harness.make_agent(name, vector, seed=seeds), seeds)
+    reference = harness.run_batched_episodes(vector, Recording(harness.make_agent(name, vector, seed=seeds)), seeds)
+    assert_same_records(fast, reference)
+    for (errors, conditions), (their_errors, their_conditions) in zip(
+        summarised[: len(seeds)], summarised[len(seeds) :], strict=True
+    ):
+        assert errors == their_errors
+        np.testing.assert_array_equal(conditions, their_conditions)
+
+
+def test_units_come_longest_first_each_run_once_in_equal_batches(monkeypatch):
+    config = CompareConfig(agents=("RLS", "FUNDMAT", "3LAST", "ORACLE"), points=(2, 5), seeds=5, trajectories=1)
+    monkeypatch.setattr(comparison, "MAX_BATCH", 3)
+    units = plan_units(config.tasks())
+    runs = [task.key for unit in units for task in unit]
+    assert sorted(runs) == sorted(task.key for task in config.tasks())  # every run, once
+    if harness.supports_batch("RLS"):
+        assert sorted({len(unit) for unit in units}) == [2, 3]  # 5 seeds in batches of at most 3: 3 + 2
+    costs = [comparison.unit_cost(unit) for unit in units]
+    assert costs == sorted(costs, reverse=True)
+    assert units[0][0].agent == "FUNDMAT" and units[-1][0].agent in ("RLS", "ORACLE")
+    # Among units of one cost, the one keeping a figure's path comes first (its figure is drawn early).
+    keeps = [any(task.keep_path for task in unit) for unit in units]
+    assert sum(keeps) == 4  # FUNDMAT and RLS (the figure agents compared) at 5 points, both noise levels
+    for index in range(len(units) - 1):
+        assert not (costs[index] == costs[index + 1] and keeps[index + 1] and not keeps[index])
+    assert comparison.relative_run_cost("FUNDMAT") > comparison.relative_run_cost("3LAST(rcond=1e-3)") > 1.0
+    assert comparison.relative_run_cost("RLS") == 1.0

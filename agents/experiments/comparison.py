@@ -512,15 +512,54 @@ def run_task(task: Task) -> tuple[dict, dict | None]:
 #: Most runs of one batched episode: larger batches gain little and leave fewer units to share out.
 MAX_BATCH = 32
 
+#: Rough cost of a run of an agent, relative to one of a plain estimator (RLS, BROYDEN, FIXED),
+#: by the class of its estimator (the first that matches); from the per-agent column of
+#: ``benchmarks/compare_speed.py``. It only orders the units (:func:`plan_units`), so a stale
+#: value costs a little balance between the workers, never a result.
+RELATIVE_RUN_COST = (
+    ("FundamentalMatrixEstimator", 5.0),  # the LM solve of the epipolar problem at every step
+    ("LastMovesEstimator", 2.0),  # move selection and least squares over the history
+    ("KalmanEstimator", 1.3),
+)
+#: The relative cost of a run of an agent whose estimator is unknown (a saved policy, a user's factory).
+UNKNOWN_RUN_COST = 2.0
+
+
+def relative_run_cost(spec: str) -> float:
+    """The rough cost of one run of agent ``spec`` (:data:`RELATIVE_RUN_COST`), for scheduling only."""
+    estimator = getattr(harness._registered_factory(spec), "estimator", None)
+    if not isinstance(estimator, type):
+        return UNKNOWN_RUN_COST
+    names = {klass.__name__ for klass in estimator.__mro__}
+    return next((cost for name, cost in RELATIVE_RUN_COST if name in names), 1.0)
+
+
+def unit_cost(unit: tuple[Task, ...]) -> float:
+    """The rough cost of a unit of :func:`plan_units` (relative run cost x runs x trajectories)."""
+    first = unit[0]
+    return relative_run_cost(first.agent) * len(unit) * first.config.trajectories
+
+
+def _chunks(group: list[Task], size: int) -> list[tuple[Task, ...]]:
+    """``group`` in consecutive chunks of at most ``size``, as equal as possible (20 seeds at 32: one of 20)."""
+    count = -(-len(group) // size)
+    bounds = [round(index * len(group) / count) for index in range(count + 1)]
+    return [tuple(group[start:stop]) for start, stop in zip(bounds, bounds[1:], strict=False)]
+
 
 def plan_units(tasks: list[Task], batched: bool = True) -> list[tuple[Task, ...]]:
-    """The units of work of ``tasks``: a batch of every seed of a cell, or one run.
+    """The units of work of ``tasks``, longest first: a batch of every seed of a cell, or one run.
 
-    The runs of one agent on one cell (same identity but for the seed) form one unit of at most
-    :data:`MAX_BATCH` runs when the agent supports batched episodes
-    (:func:`agents.experiments.harness.supports_batch`), in the order of ``tasks``; every other
+    The runs of one agent on one cell (same identity but for the seed) form one unit when the
+    agent supports batched episodes (:func:`agents.experiments.harness.supports_batch`), split
+    into equal units of at most :data:`MAX_BATCH` runs, in the order of ``tasks``; every other
     run is a unit of its own. A partly finished cell passes only its missing runs, so only its
     missing seeds are run.
+
+    The units are ordered by their estimated cost (:func:`unit_cost`), longest first, so that
+    workers taking them in turn end together (the longest-processing-time rule); among units of
+    the same cost, those that keep a figure's path come first (its figure can then be drawn
+    while the others run), then the order of ``tasks``.
     """
     groups: dict[tuple, list[Task]] = {}
     for task in tasks:
@@ -529,11 +568,11 @@ def plan_units(tasks: list[Task], batched: bool = True) -> list[tuple[Task, ...]
     units: list[tuple[Task, ...]] = []
     for group in groups.values():
         if batched and len(group) > 1 and harness.supports_batch(group[0].agent, group[0].config.law):
-            units += [tuple(group[start : start + MAX_BATCH]) for start in range(0, len(group), MAX_BATCH)]
+            units += _chunks(group, MAX_BATCH)
         else:
             units += [(task,) for task in group]
     order = {task.key: position for position, task in enumerate(tasks)}
-    return sorted(units, key=lambda unit: order[unit[0].key])
+    return sorted(units, key=lambda unit: (-unit_cost(unit), not any(t.keep_path for t in unit), order[unit[0].key]))
 
 
 def run_unit(unit: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:

@@ -285,20 +285,110 @@ def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, **options
 
 
 # --- the Jacobian measured ------------------------------------------------------------------
-def _jacobian_in_use(agent) -> np.ndarray | None:
-    estimates = getattr(agent, "jacobian_estimates", None)  # learned policies have no estimate
-    if not callable(estimates):
-        return None
-    values = estimates()
-    return None if not values or values[0] is None else np.asarray(values[0], dtype=float)
+class _EstimateLog:
+    """The Jacobian estimates an agent used, step by step, with their poses and move conditions.
 
+    Read through the agent's public per-step interface (``jacobian_estimates()``, a list of
+    copies, and ``move_conditions()``), except for the library's own agents
+    (:class:`agents.base.ServoAgent` with its own readers), whose estimator's arrays say the same
+    at less cost: the estimates in use are the estimator's ``J`` of the envs that are ``ready``
+    (the J behind the action, a copy of it), and a move-set estimator's conditions are
+    :func:`agents.estimators.last_moves.condition_numbers` of its ``solved_joint_steps`` and
+    ``solved_counts``, which are kept (never changed in place) and computed once after the
+    episode, one batched SVD instead of one per step (the same LAPACK call on each matrix, so
+    the same values to the bit; a test checks both readings agree).
+    """
 
-def _move_condition(agent) -> float:
-    conditions = getattr(agent, "move_conditions", None)
-    if not callable(conditions):
-        return math.nan
-    values = conditions()
-    return float(values[0]) if values else math.nan
+    def __init__(self, agent):
+        self.agent = agent
+        self.mode: str | None = None  # "none", "live", "estimator" (decided at the first step)
+        self.conditions_mode = "live"
+        self.envs, self.estimates, self.poses, self.conditions = [], [], [], []
+
+    def _decide(self) -> None:
+        from agents.base import ServoAgent
+
+        agent = self.agent
+        if not callable(getattr(agent, "jacobian_estimates", None)):  # learned policies have no estimate
+            self.mode = "none"
+            return
+        kind = type(agent)
+        own = isinstance(agent, ServoAgent) and agent.estimator is not None
+        self.mode = "estimator" if own and kind.jacobian_estimates is ServoAgent.jacobian_estimates else "live"
+        if not callable(getattr(agent, "move_conditions", None)):
+            self.conditions_mode = "none"
+        elif self.mode == "estimator" and kind.move_conditions is ServoAgent.move_conditions:
+            from agents.estimators.base import JacobianEstimator
+            from agents.estimators.last_moves import LastMovesEstimator
+
+            condition = type(agent.estimator).move_condition
+            if condition is JacobianEstimator.move_condition:
+                self.conditions_mode = "none"  # NaN for every env: no move set
+            elif condition is LastMovesEstimator.move_condition:
+                self.conditions_mode = "deferred"
+
+    def record(self, running: np.ndarray, joints) -> None:
+        """After a ``predict``: the estimates the envs ``running`` (indices) used, at ``joints()`` (N, n)."""
+        if self.mode is None:
+            self._decide()
+        if self.mode == "none":
+            return
+        if self.mode == "estimator":
+            estimator = self.agent.estimator
+            rows = running[estimator.ready[running]]
+            if rows.size == 0:
+                return
+            estimates = estimator.J[rows]
+        else:
+            values = self.agent.jacobian_estimates()
+            rows = np.array([index for index in running if values[index] is not None], dtype=np.intp)
+            if rows.size == 0:
+                return
+            estimates = np.array([values[index] for index in rows], dtype=float)
+        self.envs.append(rows)
+        self.estimates.append(estimates)
+        self.poses.append(joints()[rows])  # the truths at these poses come after the episode
+        if self.conditions_mode == "none":
+            self.conditions.append(len(rows))
+        elif self.conditions_mode == "deferred":
+            estimator = self.agent.estimator
+            steps, counts = estimator.solved_joint_steps, estimator.solved_counts
+            self.conditions.append(len(rows) if steps is None else (steps[rows], counts[rows]))
+        else:
+            self.conditions.append(np.array(self.agent.move_conditions(), dtype=float)[rows])
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every recorded estimate: its env (k,), the estimate (k, m, n), its pose (k, n), its move condition (k,)."""
+        if not self.envs:
+            return np.zeros(0, np.intp), np.zeros((0, 0, 0)), np.zeros((0, 0)), np.zeros(0)
+        # C order, as the copies of jacobian_estimates() are: the error norms sum in that order.
+        estimates = np.ascontiguousarray(np.concatenate(self.estimates), dtype=float)
+        return np.concatenate(self.envs), estimates, np.concatenate(self.poses), self._conditions()
+
+    def _conditions(self) -> np.ndarray:
+        pieces = [np.full(part, np.nan) if isinstance(part, int) else part for part in self.conditions]
+        if self.conditions_mode != "deferred":
+            return np.concatenate(pieces).astype(float)
+        from agents.estimators.last_moves import condition_numbers
+
+        computed = [part for part in pieces if isinstance(part, tuple)]
+        if not computed:
+            return np.concatenate(pieces)
+        steps = np.concatenate([part[0] for part in computed])
+        counts = np.concatenate([part[1] for part in computed])
+        values = np.full(len(counts), np.nan)
+        solved = counts > 0
+        if solved.any():
+            values[solved] = condition_numbers(steps[solved], counts[solved])
+        # Back into the recorded order, the steps before the first solve (NaN) included.
+        ordered, taken = [], 0
+        for part in pieces:
+            if isinstance(part, tuple):
+                ordered.append(values[taken : taken + len(part[1])])
+                taken += len(part[1])
+            else:
+                ordered.append(part)
+        return np.concatenate(ordered)
 
 
 def jacobian_summary(errors: list[float], conditions: list[float]) -> dict[str, float]:
@@ -369,6 +459,12 @@ def run_episode(
     if on_step is not None:
         on_step(observation, info)
     tally = _Tally()
+    estimates = _EstimateLog(agent)
+    only_env = np.zeros(1, dtype=np.intp)
+
+    def joints():
+        return unwrapped.joints[None]
+
     episode_start = True
     terminated = truncated = False
     while not (terminated or truncated):
@@ -380,10 +476,7 @@ def run_episode(
             break
         predict_time += time.perf_counter() - started
         episode_start = False
-        estimate = _jacobian_in_use(agent)
-        if estimate is not None:
-            # The truth at this pose is computed after the episode, from the poses (Tally.result).
-            tally.add_estimate(estimate, unwrapped.joints, _move_condition(agent))
+        estimates.record(only_env, joints)
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if not np.isfinite(action).all():
             tally.reasons.append(f"non-finite action at step {tally.steps + 1}")
@@ -395,6 +488,7 @@ def run_episode(
         if on_step is not None:
             on_step(observation, info)
         tally.add_step(info["step_clipped"], info["feature_error"], info.get("termination_reason"))
+    _, tally.estimates, tally.poses, tally.move_conditions = estimates.arrays()
     return tally.result(recorder, unwrapped, runaway_feature_error_px, predict_time, env_time)
 
 
@@ -409,21 +503,14 @@ class _Tally:
 
     def __init__(self):
         self.reasons: list[str] = []
-        self.estimates: list[np.ndarray] = []
-        self.poses: list[np.ndarray] = []
-        self.move_conditions: list[float] = []
+        # The estimates used (k, m, n), the joints (mm, deg, deg) they were used at (k, n) and
+        # their move conditions (k,), from an _EstimateLog; the true Jacobians at those poses
+        # are computed once, after the episode (jacobian_errors): one batched call.
+        self.estimates = np.zeros((0, 0, 0))
+        self.poses = np.zeros((0, 0))
+        self.move_conditions = np.zeros(0)
         self.steps = self.runaway_steps = self.clipped_steps = 0
         self.feature_errors: list[float] = []
-
-    def add_estimate(self, estimate: np.ndarray, joints: np.ndarray, condition: float) -> None:
-        """The estimate used for a step, the joints (mm, deg, deg) it was used at, and its move condition.
-
-        The true Jacobians at those poses are computed once, after the episode
-        (:meth:`jacobian_errors`): one batched call instead of one per step.
-        """
-        self.estimates.append(estimate)
-        self.poses.append(joints)
-        self.move_conditions.append(condition)
 
     def jacobian_errors(self, rig) -> list[float]:
         """``||J_hat - J||_F / ||J||_F`` of every estimate, ``J`` the rig's true Jacobian at its pose.
@@ -433,10 +520,10 @@ class _Tally:
         takes it of one step's arrays (``ravel(order="K")``; another order rounds differently),
         so the errors are bit for bit those of a per-step ``norm(estimate - truth) / norm(truth)``.
         """
-        if not self.estimates:
+        if not len(self.estimates):
             return []
-        truths = rig.jacobian_many(np.array(self.poses))
-        differences = _rows_in_memory_order(np.array(self.estimates) - truths)
+        truths = rig.jacobian_many(self.poses)
+        differences = _rows_in_memory_order(self.estimates - truths)
         truths = _rows_in_memory_order(truths)
         errors = np.sqrt(np.vecdot(differences, differences)) / np.sqrt(np.vecdot(truths, truths))
         return errors.tolist()
@@ -466,7 +553,7 @@ class _Tally:
         completed = scores["tracking_steps"] == unwrapped.n_trajectories * unwrapped.points_per_trajectory
         return {
             **scores,
-            **jacobian_summary(self.jacobian_errors(unwrapped.rig), self.move_conditions),
+            **jacobian_summary(self.jacobian_errors(unwrapped.rig), self.move_conditions.tolist()),
             "completed": bool(completed),
             "failures": int(bool(reasons)),
             "failure_reason": "; ".join(reasons),
@@ -604,7 +691,7 @@ def run_batched_episodes(
     # counted with their clipped flags and mean centroid errors; the envs whose estimate was
     # used, with it, the pose it was used at and its move condition.
     counted, clipped, feature_errors = [], [], []
-    estimated, estimates_used, poses_used, conditions_used = [], [], [], []
+    estimates = _EstimateLog(agent)
     steps = np.zeros(count, dtype=np.int64)
     predict_time, env_time = np.zeros(count), np.zeros(count)
     started = time.perf_counter()
@@ -624,13 +711,7 @@ def run_batched_episodes(
             raise BatchFailed(f"{type(error).__name__}: {error}") from error
         predict_time[running] += (time.perf_counter() - started) / running.sum()
         episode_start = np.zeros(count, dtype=bool)
-        estimates = agent.jacobian_estimates()
-        rows = [index for index in np.flatnonzero(running) if estimates[index] is not None]
-        if rows:
-            estimated.append(np.array(rows))
-            estimates_used.append(np.array([estimates[index] for index in rows], dtype=float))
-            poses_used.append(env.joints[rows])  # the truths at these poses come after the episode
-            conditions_used.append(np.array(agent.move_conditions(), dtype=float)[rows])
+        estimates.record(np.flatnonzero(running), lambda: env.joints)
         actions = np.array(actions, dtype=np.float64).reshape(count, -1)
         for index in np.flatnonzero(running & ~np.isfinite(actions).all(axis=1)):
             tallies[index].reasons.append(f"non-finite action at step {steps[index] + 1}")
@@ -655,14 +736,14 @@ def run_batched_episodes(
             for index in np.flatnonzero(running & has_reason):
                 tallies[index].reasons.append(f"{info['termination_reason'][index]} at step {steps[index]}")
         running &= ~(np.asarray(terminated) | np.asarray(truncated))
-    _split_by_env(tallies, counted, clipped, feature_errors, estimated, estimates_used, poses_used, conditions_used)
+    _split_by_env(tallies, counted, clipped, feature_errors, estimates)
     return [
         tally.result(_EnvLog(recorder, index), single, runaway_feature_error_px, float(predict), float(stepping))
         for index, (tally, predict, stepping) in enumerate(zip(tallies, predict_time, env_time, strict=True))
     ]
 
 
-def _split_by_env(tallies, counted, clipped, feature_errors, estimated, estimates, poses, conditions) -> None:
+def _split_by_env(tallies, counted, clipped, feature_errors, estimates: _EstimateLog) -> None:
     """Fill each env's tally from what the steps of a batch counted (see :func:`run_batched_episodes`)."""
     if counted:
         envs, clipped, feature_errors = (np.concatenate(values) for values in (counted, clipped, feature_errors))
@@ -671,14 +752,11 @@ def _split_by_env(tallies, counted, clipped, feature_errors, estimated, estimate
             tally.steps = int(mine.sum())
             tally.clipped_steps = int(clipped[mine].sum())
             tally.feature_errors = feature_errors[mine].tolist()
-    if estimated:
-        envs, estimates, poses, conditions = (
-            np.concatenate(values) for values in (estimated, estimates, poses, conditions)
-        )
+    if estimates.envs:
+        envs, used, poses, conditions = estimates.arrays()
         for index, tally in enumerate(tallies):
             mine = envs == index
-            tally.estimates, tally.poses = list(estimates[mine]), list(poses[mine])
-            tally.move_conditions = conditions[mine].tolist()
+            tally.estimates, tally.poses, tally.move_conditions = used[mine], poses[mine], conditions[mine]
 
 
 class _EnvLog:
