@@ -350,3 +350,47 @@ def test_progress_off_a_terminal_is_a_plain_line_every_few_seconds():
         "progress: 10/10 runs (100%), 00:10 elapsed, eta 00:00",
         "progress: 10/10 runs (100%), 00:10 elapsed, eta 00:00",
     ]
+
+
+# --- figures drawn while the runs go on ------------------------------------------------------
+def test_figures_drawn_while_the_runs_go_on_are_the_ones_drawn_at_the_end(monkeypatch, tmp_path):
+    settings = {"agents": ("RLS", "ORACLE", "KALMAN"), "points": (2, 3), "noise": ("0", "0.5"), "trajectories": 2}
+    drawn_in = []
+    original = comparison._draw_joint_space
+
+    def recording(config, store, agent):
+        import threading
+
+        drawn_in.append((agent, threading.current_thread().name))
+        return original(config, store, agent)
+
+    monkeypatch.setattr(comparison, "_draw_joint_space", recording)
+    compare(**settings, out=tmp_path / "pool", jobs=2)  # the workers run, this process draws meanwhile
+    assert sorted(drawn_in) == [("KALMAN", "vs-gym-figures"), ("RLS", "vs-gym-figures")]
+    drawn_in.clear()
+    compare(**settings, out=tmp_path / "alone", jobs=1)  # in-process: every figure at the end
+    assert sorted(drawn_in) == [("KALMAN", "MainThread"), ("RLS", "MainThread")]
+    names = sorted(path.name for path in (tmp_path / "alone").glob("fig_*.png"))
+    assert names == sorted(path.name for path in (tmp_path / "pool").glob("fig_*.png"))
+    assert "fig_joint_space_KALMAN.png" in names and "fig_index_0.png" in names
+    for name in names:  # the same pixels, to the byte
+        assert (tmp_path / "alone" / name).read_bytes() == (tmp_path / "pool" / name).read_bytes(), name
+
+
+def test_a_figure_drawer_draws_stored_figures_at_once_and_raises_what_drawing_raised(monkeypatch, tmp_path):
+    config = CompareConfig(**SMALL)
+    compare(config, out=tmp_path, jobs=1, figures=False)
+    store = ResultStore(tmp_path)
+    drawer = comparison.FigureDrawer(config, store)  # every path is stored: drawn without waiting
+    assert drawer.close() == {"RLS"} and (tmp_path / "fig_joint_space_RLS.png").exists()
+
+    def broken(config, store, agent):
+        raise RuntimeError("no fonts")
+
+    monkeypatch.setattr(comparison, "_draw_joint_space", broken)
+    with pytest.raises(RuntimeError, match="no fonts"):
+        comparison.FigureDrawer(config, store).close()
+    stopped = comparison.FigureDrawer(config, store)
+    stopped.stop()  # an interrupted comparison: nothing raised, the thread ends
+    stopped._thread.join(timeout=30)
+    assert not stopped._thread.is_alive()

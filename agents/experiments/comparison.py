@@ -907,25 +907,38 @@ def compare(
         """Store the runs of a finished unit, (record, path) per task, and show them."""
         if store is not None:
             store.add_many((task, record, path) for task, (record, path) in zip(unit, finished, strict=True))
+            if drawer is not None:
+                drawer.stored(unit)
         for task, (record, _) in zip(unit, finished, strict=True):
             results[task.key] = record
             progress.update(task.label)
 
     units = plan_units(todo, batched=BATCHED_SWEEPS)
+    in_process = backend != "ray" and (jobs == 1 or len(units) <= 1)
+    # Runs in other processes leave this one idle: it draws the figures meanwhile.
+    drawer = None
+    if store is not None and figures and not in_process and len(config.scenarios) <= 1:
+        drawer = FigureDrawer(config, store)
     try:
         if backend == "ray":
             _run_ray(units, jobs, jobs_given, address, config.imports, finish)
-        elif jobs == 1 or len(units) <= 1:
+        elif in_process:
             for unit in units:
                 finish(unit, run_unit(unit))
         else:
             _run_parallel(units, min(jobs, len(units)), config.imports, finish)
+    except BaseException:
+        if drawer is not None:
+            drawer.stop()
+        raise
     finally:
         progress.close()
     if store is not None:
         records = [store.record(task) for task in tasks]
         elapsed = time.perf_counter() - started
-        write_reports(records, config, store, elapsed_s=elapsed, jobs=jobs, n_new=len(todo), figures=figures)
+        write_reports(
+            records, config, store, elapsed_s=elapsed, jobs=jobs, n_new=len(todo), figures=figures, drawer=drawer
+        )
     else:
         records = [results[task.key] for task in tasks]
     return records
@@ -1114,15 +1127,17 @@ def write_reports(
     jobs: int,
     n_new: int,
     figures: bool = True,
+    drawer: FigureDrawer | None = None,
 ):
     """Write the reports of a finished comparison into the store's directory.
 
     Files: ``table.md`` (Table 1 layout, ours and the paper's, and the Jacobian-error section),
     ``comparison.json`` (the full configuration, package versions, timing and every cell's
     statistics), the joint-space figures ``fig_joint_space_<AGENT>.png/.svg`` and the index
-    charts ``fig_<index>.png/.svg`` (unless ``figures`` is False).
+    charts ``fig_<index>.png/.svg`` (unless ``figures`` is False). The figures that ``drawer``
+    (a :class:`FigureDrawer` of this comparison) drew while the runs went on are not drawn again.
     """
-    from agents.experiments import plots, report
+    from agents.experiments import report
 
     directory = store.directory
     if len(config.scenarios) > 1:
@@ -1140,17 +1155,119 @@ def write_reports(
     (directory / "comparison.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     if not figures:
         return
-    labels = report.display_names(config.agents, law=config.law)
-    for name, panels in _figure_panels(config, store, labels).items():
-        figure = plots.joint_space_figure(panels)
-        plots.save_figure(figure, directory / f"fig_joint_space_{safe_file_name(name)}", FIGURE_FORMATS)
+    drawn = set() if drawer is None else drawer.close()
+    for name in _figure_agents(config):
+        if name not in drawn:
+            _draw_joint_space(config, store, name)
     for index_name in report.CHART_INDICES:
-        if not any(cell.index == index_name and math.isfinite(cell.mean) for cell in cells.values()):
-            continue
-        figure = plots.index_chart(
-            cells, index_name, list(config.agents), list(config.points), list(config.noise), law=config.law
-        )
-        plots.save_figure(figure, directory / f"fig_{index_name}", FIGURE_FORMATS)
+        _draw_index_chart(config, directory, cells, index_name)
+
+
+def _figure_agents(config: CompareConfig) -> list[str]:
+    """The agents with a joint-space figure: those whose runs keep their paths (:attr:`Task.keep_path`)."""
+    return list(dict.fromkeys(task.agent for task in config.tasks() if task.keep_path))
+
+
+def _draw_joint_space(config: CompareConfig, store: ResultStore, agent: str) -> bool:
+    """Draw the joint-space figure of ``agent`` (Figs. 2-4) from its stored paths; False if it has none."""
+    from agents.experiments import plots, report
+
+    labels = report.display_names(config.agents, law=config.law)
+    panels = _figure_panels(config, store, labels, agent)
+    if not panels:
+        return False
+    figure = plots.joint_space_figure(panels)
+    plots.save_figure(figure, store.directory / f"fig_joint_space_{safe_file_name(agent)}", FIGURE_FORMATS)
+    return True
+
+
+def _draw_index_chart(config: CompareConfig, directory: Path, cells: dict, index_name: str) -> None:
+    """Draw the chart of one index across agents (none if no cell of it has a value)."""
+    from agents.experiments import plots
+
+    if not any(cell.index == index_name and math.isfinite(cell.mean) for cell in cells.values()):
+        return
+    figure = plots.index_chart(
+        cells, index_name, list(config.agents), list(config.points), list(config.noise), law=config.law
+    )
+    plots.save_figure(figure, directory / f"fig_{index_name}", FIGURE_FORMATS)
+
+
+class FigureDrawer:
+    """Draws a comparison's joint-space figures in a thread of this process while the runs go on.
+
+    When the runs are computed by other processes (the pool's workers, Ray), this process only
+    waits and stores their records: a thread here imports the plotting modules and draws each
+    joint-space figure as soon as the paths it shows are stored (:meth:`stored`), so that only
+    the figures that need every run (the index charts) are left for the end. The figures are
+    the ones :func:`write_reports` draws, from the same stored paths.
+
+    Parameters
+    ----------
+    config : CompareConfig
+        The comparison (one scenario at most).
+    store : ResultStore
+        Where its runs and paths are stored, and its figures go.
+    """
+
+    def __init__(self, config: CompareConfig, store: ResultStore):
+        import queue
+
+        self.config, self.store = config, store
+        #: Per figure agent, the runs whose paths its figure shows and which are not stored yet.
+        self.waiting: dict[str, set[tuple]] = {}
+        for task in config.tasks():
+            if task.keep_path and not store.finished(task):
+                self.waiting.setdefault(task.agent, set()).add(task.key)
+        self.drawn: set[str] = set()
+        self.error: BaseException | None = None
+        self._queue: queue.Queue = queue.Queue()
+        self._stopped = threading.Event()
+        self._thread = threading.Thread(target=self._work, name="vs-gym-figures", daemon=True)
+        self._thread.start()
+        for agent in _figure_agents(config):
+            if agent not in self.waiting:  # every path already stored (a resumed comparison)
+                self._queue.put(agent)
+
+    def stored(self, unit) -> None:
+        """The runs of ``unit`` are stored: queue each figure whose paths are now all there."""
+        for task in unit:
+            waiting = self.waiting.get(task.agent)
+            if waiting is None or task.key not in waiting:
+                continue
+            waiting.discard(task.key)
+            if not waiting:
+                self._queue.put(task.agent)
+
+    def close(self) -> set[str]:
+        """Wait for the figures queued so far; the agents whose figure was drawn. Raises what drawing raised."""
+        self._queue.put(None)
+        self._thread.join()
+        if self.error is not None:
+            raise self.error
+        return set(self.drawn)
+
+    def stop(self) -> None:
+        """Stop after the figure being drawn (an interrupted comparison); nothing is raised."""
+        self._stopped.set()
+        self._queue.put(None)
+
+    def _work(self) -> None:
+        try:
+            # Imported here, while the runs go on, rather than at the end (about a second).
+            import matplotlib.backends.backend_agg  # noqa: F401
+            import matplotlib.figure  # noqa: F401
+            import mpl_toolkits.mplot3d  # noqa: F401
+            import scipy.stats  # noqa: F401  (the table's rank agreement and intervals)
+
+            while not self._stopped.is_set():
+                agent = self._queue.get()
+                if agent is None or self._stopped.is_set():
+                    return
+                if _draw_joint_space(self.config, self.store, agent):
+                    self.drawn.add(agent)
+        except Exception as error:  # raised by close(), in the comparison's thread
+            self.error = error
 
 
 def _write_scenario_reports(records, config, directory: Path, elapsed_s: float, jobs: int, n_new: int, figures: bool):
@@ -1182,17 +1299,18 @@ def _write_scenario_reports(records, config, directory: Path, elapsed_s: float, 
         plots.save_figure(leaderboard.leaderboard_chart(records, config), directory / "fig_leaderboard", FIGURE_FORMATS)
 
 
-def _figure_panels(config: CompareConfig, store: ResultStore, labels: dict[str, str]) -> dict[str, list]:
+def _figure_panels(config: CompareConfig, store: ResultStore, labels: dict[str, str], agent: str) -> list:
+    """The (title, path) panels of ``agent``'s joint-space figure, from its stored paths."""
     from agents.experiments import report
 
-    panels: dict[str, list] = {}
+    panels = []
     for task in config.tasks():
-        if not task.keep_path:
+        if not task.keep_path or task.agent != agent:
             continue
         path = store.load_path(task)
         if path is not None:
             title = f"{labels[task.agent]}, {task.points} points, {report.noise_title(task.noise)} (seed {task.seed})"
-            panels.setdefault(task.agent, []).append((title, path))
+            panels.append((title, path))
     return panels
 
 
@@ -1217,6 +1335,7 @@ __all__ = [
     "SkippedCellWarning",
     "WorkerError",
     "Task",
+    "FigureDrawer",
     "compare",
     "plan_units",
     "run_batch",

@@ -163,6 +163,9 @@ def index_chart(cells: dict, index_name: str, agents: list[str], points: list[in
         axes = figure.add_subplot(1, len(noise), panel, sharey=first)  # one scale: panels compare
         first = first or axes
         tick_labels = []
+        # One errorbar call per point count (and per presence of an interval), not one per
+        # marker: the same markers, drawn as a few artists instead of one each.
+        series = {p: [] for p in points}
         for i, agent in enumerate(agents):
             failed = 0
             for j, p in enumerate(points):
@@ -173,23 +176,31 @@ def index_chart(cells: dict, index_name: str, agents: list[str], points: list[in
                 if not math.isfinite(cell.mean):
                     continue
                 x = i + 0.6 * ((j + 0.5) / len(points) - 0.5)
-                error = cell.ci95 if math.isfinite(cell.ci95) else None
+                series[p].append((x, cell.mean, cell.ci95 if math.isfinite(cell.ci95) else None))
+            tick_labels.append(labels[agent] + (f"\n{failed}F" if failed else ""))
+        for p, markers in series.items():
+            for with_interval in (False, True):
+                chosen = [(x, mean, error) for x, mean, error in markers if (error is not None) == with_interval]
+                if not chosen:
+                    continue
+                xs, means, errors = (list(values) for values in zip(*chosen, strict=True))
                 axes.errorbar(
-                    [x],
-                    [cell.mean],
-                    yerr=None if error is None else [[error], [error]],
+                    xs,
+                    means,
+                    yerr=[errors, errors] if with_interval else None,
                     fmt="o",
                     markersize=4,
                     capsize=2,
                     color=POINT_COLOURS.get(p, "black"),
                     label=f"{p} pts",
                 )
-            tick_labels.append(labels[agent] + (f"\n{failed}F" if failed else ""))
         axes.set_xticks(range(len(agents)), tick_labels, rotation=45, ha="right", fontsize=7)
         if logarithmic:
             axes.set_yscale("log")
         axes.grid(axis="y", color="0.9")
-        axes.set_title(f"{name}, {noise_title(level)}" + (" (log scale)" if logarithmic else ""), fontsize=9)
+        # y given: the title is not placed automatically, which measures every tick label again
+        # (half the drawing time); with the ticks below, the automatic place is this one.
+        axes.set_title(f"{name}, {noise_title(level)}" + (" (log scale)" if logarithmic else ""), fontsize=9, y=1.0)
         axes.set_ylabel(name)
         handles, names = axes.get_legend_handles_labels()
         unique = dict(zip(names, handles, strict=True))

@@ -300,13 +300,14 @@ def table_rows(
     return header, rows
 
 
-def rank_agreement(records: list[dict], index_name: str, points: int, noise) -> float:
+def rank_agreement(records: list[dict], index_name: str, points: int, noise, cells: dict | None = None) -> float:
     """Spearman rank correlation between our and the paper's values over the paper's algorithms.
 
     Only algorithms with a completed run and a paper value in the cell count; NaN with fewer
-    than three. 1 means the same ordering, -1 the reverse.
+    than three. 1 means the same ordering, -1 the reverse. ``cells``, if given, is
+    :func:`aggregate` of ``records`` (computed once for a whole table).
     """
-    cells = aggregate(records)
+    cells = aggregate(records) if cells is None else cells
     pairs = [
         (cell.mean, cell.paper)
         for (name, agent, p, n), cell in cells.items()
@@ -418,9 +419,10 @@ def format_table(
         parts += [title, "", _render(header, rows, markdown)]
     if paper and index_rows:
         _, columns = _columns(records, config)
+        cells = aggregate(records)
         agreement = []
         for index_name in [name for name in index_rows if name in INDEX_NAMES]:
-            values = [rank_agreement(records, index_name, p, noise) for p, noise in columns]
+            values = [rank_agreement(records, index_name, p, noise, cells) for p, noise in columns]
             agreement.append(
                 f"{index_name}: "
                 + ", ".join(
