@@ -25,11 +25,12 @@ def options_for(env_id, **options):
     return {**(SHORT if env_id == TRACKING else {}), **options}
 
 
-def single_runs(env_id, seeds, actions, **options):
-    """Per env, the single env's records (gym.make, TimeLimit included), autoreset in Gymnasium's next-step mode."""
+def single_runs(env_id, seeds, actions, per_env=None, **options):
+    """Per env, the single env's records (gym.make, TimeLimit included), autoreset in Gymnasium's next-step mode;
+    env ``i`` made with ``per_env[i]``'s options too."""
     records = []
     for index, seed in enumerate(seeds):
-        env = gym.make(env_id, **options)
+        env = gym.make(env_id, **options, **(per_env[index] if per_env else {}))
         observation, info = env.reset(seed=seed)
         rows = [(observation, 0.0, False, False, info)]
         done = False
@@ -46,11 +47,16 @@ def single_runs(env_id, seeds, actions, **options):
     return records
 
 
-def assert_vector_matches_single(env_id, n_envs=3, n_steps=18, seed=10, scale=1.0, **options):
+def assert_vector_matches_single(env_id, n_envs=3, n_steps=18, seed=10, scale=1.0, per_env=None, **options):
+    """The vector env against single envs; ``per_env``: a dict of per-env option lists (env i's single env
+    takes their ``i``-th values)."""
     options = options_for(env_id, **options)
     actions = (np.random.default_rng(seed).uniform(-1, 1, (n_steps, n_envs, 3)) * scale).astype(np.float32)
-    expected = single_runs(env_id, [seed + i for i in range(n_envs)], actions, **options)
-    envs = gym.make_vec(env_id, num_envs=n_envs, **options)
+    singles_options = None
+    if per_env:
+        singles_options = [{key: values[index] for key, values in per_env.items()} for index in range(n_envs)]
+    expected = single_runs(env_id, [seed + i for i in range(n_envs)], actions, singles_options, **options)
+    envs = gym.make_vec(env_id, num_envs=n_envs, **options, **(per_env or {}))
     observation, info = envs.reset(seed=seed)
     got = [(observation, np.zeros(n_envs), np.zeros(n_envs, bool), np.zeros(n_envs, bool), info)]
     for action in actions:
@@ -82,6 +88,57 @@ def test_env_i_seeded_s_plus_i_is_the_single_env_seeded_s_plus_i(env_id, noise):
     ends = assert_vector_matches_single(env_id, noise_model=make_noise(SPECS[noise]).spec)
     if env_id == TRACKING:
         assert ends >= 3  # autoreset boundaries crossed
+
+
+#: Every noise model in one batch, and no added noise beside the paper's 0.5 px.
+MIXED = ["0", *(make_noise(SPECS[name]).spec for name in sorted(SPECS)), "0"]
+
+
+@pytest.mark.parametrize("env_id", vs_gym.ENV_IDS)
+def test_env_i_of_a_batch_of_mixed_noise_models_is_the_single_env_with_its_model(env_id):
+    ends = assert_vector_matches_single(env_id, n_envs=len(MIXED), per_env={"noise_model": MIXED})
+    if env_id == TRACKING:
+        assert ends >= len(MIXED)  # autoreset boundaries crossed
+    # The model of each env reaches its teaching too, with every model object as given.
+    models = [make_noise(spec) for spec in MIXED[:3]]
+    assert_vector_matches_single(env_id, n_envs=3, teach_noise=True, per_env={"noise_model": models})
+    # noise_std per env, as a list or an array; a scalar noise_model beside it is every env's.
+    assert_vector_matches_single(env_id, n_envs=2, per_env={"noise_std": [0.0, 0.5]})
+    assert_vector_matches_single(env_id, n_envs=2, per_env={"noise_std": np.array([0.5, 0.0])})
+
+
+def test_mixed_noise_models_in_the_rendered_mode_match_the_single_env():
+    mixed = {"noise_model": ["0", "0.5"]}
+    assert_vector_matches_single(TRACKING, n_envs=2, n_steps=6, feature_mode="rendered", per_env=mixed)
+
+
+def test_each_env_measures_its_own_noise_and_calibrates_with_it():
+    envs = gym.make_vec(TRACKING, num_envs=len(MIXED), noise_model=MIXED, **SHORT).unwrapped
+    assert [model.spec for model in envs.noise_models] == MIXED
+    levels = []
+    for index, spec in enumerate(MIXED):
+        single = gym.make(TRACKING, noise_model=spec, **SHORT).unwrapped
+        levels.append(envs.measure_noise(seed=5, index=index))
+        assert levels[-1] == single.measure_noise(seed=5)
+        np.testing.assert_array_equal(
+            envs.calibrate(n_poses=8, seed=2, index=index).fundamental_matrix,
+            single.calibrate(n_poses=8, seed=2).fundamental_matrix,
+        )
+    # The models differ in what a still rig shows: no added noise measures the detection error only.
+    assert levels[0] == levels[-1] < 0.2 < min(levels[1:-1])
+
+
+def test_a_per_env_noise_of_the_wrong_length_or_with_both_keywords_is_refused():
+    with pytest.raises(
+        ValueError, match=r"noise_model must be one spec for every env or a sequence of num_envs=3 of them, got 2"
+    ):
+        gym.make_vec(TRACKING, num_envs=3, noise_model=["0", "0.5"])
+    with pytest.raises(ValueError, match=r"noise_std must be one std \(px\) for every env .* num_envs=2 .*, got 3"):
+        gym.make_vec(TRACKING, num_envs=2, noise_std=(0.0, 0.5, 1.0))
+    with pytest.raises(ValueError, match="env 1: give noise_std or noise_model, not both"):
+        gym.make_vec(TRACKING, num_envs=2, noise_std=[0.0, 0.5], noise_model="student_t")
+    with pytest.raises(ValueError, match="env 2: noise_std must be"):
+        gym.make_vec(TRACKING, num_envs=3, noise_std=[0.0, 0.5, -1.0])
 
 
 @pytest.mark.parametrize("env_id", vs_gym.ENV_IDS)

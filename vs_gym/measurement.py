@@ -87,6 +87,10 @@ class Measurement:
         self.visibility_margin = rig.workspace_margin()
         self._m = rig.n_features
 
+    def with_noise(self, noise_model: NoiseModel) -> Measurement:
+        """This measurement (rig, sensor, teaching protocol) with another added-noise model."""
+        return Measurement(self.rig, self.sensor, noise_model, self.teach_noise)
+
     def chunk_length(self, requested: int) -> int:
         """Measurements per chunk: ``requested``, at most ``sensor.chunk_size`` and :data:`MAX_MEASUREMENT_CHUNK`."""
         return min(self.sensor.chunk_size, requested, MAX_MEASUREMENT_CHUNK)

@@ -431,16 +431,18 @@ class StereoServoEnv(gym.Env):
     def _clip(self, features: np.ndarray) -> np.ndarray:
         return self.measurement.clip(features)
 
-    def _begin_episode(self, np_random: np.random.Generator):
+    def _begin_episode(self, np_random: np.random.Generator, measurement: Measurement | None = None):
         """Plan and teach an episode from ``np_random``: the start pose, the reference joints,
         the taught pairs (:meth:`vs_gym.measurement.Measurement.teach`), and the episode's
-        detection and added-noise streams. The one episode start of the single and the vector env."""
+        detection and added-noise streams. The one episode start of the single and the vector env
+        (which passes each env's ``measurement``; None: this env's)."""
         # Spawned in v0.1's order for the first three (so that without added noise an episode is
         # v0.1's to the last bit), then the two streams of the added noise.
         plan_rng, teach_rng, detection_rng, teach_noise_rng, noise_rng = np_random.spawn(5)
         start, reference_joints = self.task.plan(self.rig, plan_rng)
         desired_joints = np.array(reference_joints, dtype=float)
-        desired_pair = self.measurement.teach(desired_joints, teach_rng, teach_noise_rng)
+        measurement = self.measurement if measurement is None else measurement
+        desired_pair = measurement.teach(desired_joints, teach_rng, teach_noise_rng)
         desired_joints.flags.writeable = False
         desired_pair.flags.writeable = False
         return start, desired_joints, desired_pair, detection_rng, noise_rng
@@ -467,11 +469,14 @@ class StereoServoEnv(gym.Env):
         ``(m0, m1, m2)``, at reference ``row``: the three joint vectors in one fresh array."""
         d0, d1, d2 = self._desired_joint_rows[row]
         vectors = np.array((q0, q1, q2, m0, m1, m2, d0, d1, d2), dtype=float)
+        # Squares as products: x * x is one correctly rounded operation, as the vector env's, where
+        # x ** 2 goes through the C library's pow (not always correctly rounded: 1 in ~1000 differs).
+        e0, e1, e2 = d0 - q0, d1 - q1, d2 - q2
         return vectors[:3], {
             "desired_joints": vectors[6:],
             "move": vectors[3:6],
             "feature_error": feature_error,
-            "joint_error": math.sqrt((d0 - q0) ** 2 + (d1 - q1) ** 2 + (d2 - q2) ** 2),
+            "joint_error": math.sqrt(e0 * e0 + e1 * e1 + e2 * e2),
             "step_clipped": step_clipped,
             "at_joint_limit": at_joint_limit,
             "features_detected": detected,

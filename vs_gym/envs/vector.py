@@ -29,11 +29,12 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
     ## Description
 
     ``num_envs`` copies of a vs-gym servoing environment stepped together as numpy arrays:
-    one rig, one measurement (sensor, noise model) and one task shared by all, and per env its
-    pose, its episode's references and its own random streams. Env ``i`` reset with seed
-    ``s + i`` (``reset(seed=s)``) runs exactly the single env reset with seed ``s + i`` under
-    the same actions, autoresets included (common random numbers; a test checks it to the
-    bit, for every noise model and both ids).
+    one rig, one sensor and one task shared by all, and per env its added-noise model (one for
+    all, or one each), its pose, its episode's references and its own random streams. Env
+    ``i`` reset with seed ``s + i`` (``reset(seed=s)``) runs exactly the single env with env
+    ``i``'s noise model reset with seed ``s + i`` under the same actions, autoresets included
+    (common random numbers; a test checks it to the bit, for every noise model, mixed in one
+    batch too, and both ids).
 
     ## Action Space
 
@@ -64,7 +65,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
     Privileged channels, batched (ground truth, for the experiment layer and privileged
     agents): :meth:`true_jacobian` ``(num_envs, m, 3)``, :meth:`future_desired`
     ``(num_envs, m)``. What a user of the rig can measure: :meth:`calibrate` and
-    :meth:`measure_noise` of env ``index`` (all envs share one rig and sensor).
+    :meth:`measure_noise` of env ``index`` (the shared rig and sensor, with env ``index``'s
+    added noise). ``noise_models``: each env's model.
 
     ## Arguments
 
@@ -72,9 +74,13 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
     import gymnasium as gym
     import vs_gym
     envs = gym.make_vec("vs_gym/StereoTracking-v0", num_envs=256, noise_std=0.5)
+    mixed = gym.make_vec("vs_gym/StereoTracking-v0", num_envs=2, noise_model=["0", "student_t(nu=3)"])
     ```
 
     `num_envs` (>= 1) and every keyword of the single env; `max_episode_steps` (None or >= 1).
+    `noise_model` may be a list or tuple of `num_envs` specs (anything the single env's
+    `noise_model` takes), and `noise_std` a list, tuple or 1-d array of `num_envs` stds (px):
+    env `i` takes the `i`-th (a scalar is every env's; a wrong length is a `ValueError`).
     ``render_mode="rgb_array"`` renders the first env.
 
     ## Version History
@@ -91,9 +97,14 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self.max_episode_steps = (
             None if max_episode_steps is None else check_integer("max_episode_steps", max_episode_steps, low=1)
         )
-        #: The single env whose rig, measurement and task every env of the batch uses.
-        self.env = self.single_env_class(**env_options)
+        noise_options = _noise_options_per_env(self.num_envs, env_options)
+        #: The single env whose rig, sensor and task every env of the batch uses (with env 0's noise).
+        self.env = self.single_env_class(**{**env_options, **noise_options[0]})
         self.rig, self.measurement, self.task = self.env.rig, self.env.measurement, self.env.task
+        #: Each env's measurement: the shared rig, sensor and teaching protocol with its own added noise.
+        self._measurements = self._measurements_of(noise_options)
+        #: Each env's added-noise model (:mod:`vs_gym.noise`).
+        self.noise_models = tuple(measurement.noise_model for measurement in self._measurements)
         self.render_mode = self.env.render_mode
         self.single_observation_space = self.env.observation_space
         self.single_action_space = self.env.action_space
@@ -166,14 +177,16 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         return self._desired_pairs[rows, 0, self._envs]
 
     def calibrate(self, n_poses: int = 30, seed: int | None = None, index: int = 0):
-        """Weak calibration of env ``index`` (:meth:`StereoServoEnv.calibrate`); every env shares the rig."""
-        check_integer("index", index, 0, self.num_envs - 1)
-        return self.measurement.calibrate(n_poses=n_poses, seed=seed)
+        """Weak calibration of env ``index`` (:meth:`StereoServoEnv.calibrate`): the shared rig and
+        sensor with env ``index``'s added noise."""
+        index = check_integer("index", index, 0, self.num_envs - 1)
+        return self._measurements[index].calibrate(n_poses=n_poses, seed=seed)
 
     def measure_noise(self, n_frames: int = 10, seed: int | None = None, index: int = 0) -> float:
-        """The feature noise at rest of env ``index`` (px) (:meth:`StereoServoEnv.measure_noise`)."""
-        check_integer("index", index, 0, self.num_envs - 1)
-        return self.measurement.measure_noise(n_frames=n_frames, seed=seed)
+        """The feature noise at rest of env ``index`` (px) (:meth:`StereoServoEnv.measure_noise`),
+        with its own added noise."""
+        index = check_integer("index", index, 0, self.num_envs - 1)
+        return self._measurements[index].measure_noise(n_frames=n_frames, seed=seed)
 
     # --- gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
@@ -330,13 +343,34 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         return draw_stereo_views(self.rig, self._features[0], self._desired_pairs[row, 0, 0], self._path)
 
     # --- internals ----------------------------------------------------------------------------
+    def _measurements_of(self, noise_options: list[dict]) -> list:
+        """Per env, the shared measurement with that env's noise model (one object per distinct model)."""
+        first = self.measurement
+        if len(noise_options) == 1 or all(options == noise_options[0] for options in noise_options):
+            return [first] * self.num_envs
+        by_model = {first.noise_model: first}
+        measurements = []
+        for index, options in enumerate(noise_options):
+            try:
+                model = self.single_env_class._noise_model(options.get("noise_std", 0.0), options.get("noise_model"))
+            except ValueError as error:
+                raise ValueError(f"env {index}: {error}") from None
+            try:
+                measurement = by_model.get(model)
+                if measurement is None:
+                    measurement = by_model[model] = first.with_noise(model)
+            except TypeError:  # an unhashable custom model: its own measurement
+                measurement = first.with_noise(model)
+            measurements.append(measurement)
+        return measurements
+
     def _reset_envs(self, indices: np.ndarray):
         """Start a new episode in the envs ``indices`` (their ``np_random`` continues); the batch's
         observation and info with those envs' rows filled."""
         m = self._m
         for index in indices.tolist():
             start, joints, pairs, self._detection_rngs[index], self._noise_rngs[index] = self.env._begin_episode(
-                self._np_randoms[index]
+                self._np_randoms[index], self._measurements[index]
             )
             self._desired_joints[:, index], self._desired_pairs[:, :, index] = joints, pairs.reshape(-1, 2, m)
             self._q[index] = start
@@ -429,7 +463,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
     def _draw(self, indices: np.ndarray) -> None:
         """Draw the next chunk of measurement randomness of the envs ``indices``."""
         for index in indices.tolist():
-            draws = self.measurement.draw(self._detection_rngs[index], self._noise_rngs[index], self._chunk)
+            draws = self._measurements[index].draw(self._detection_rngs[index], self._noise_rngs[index], self._chunk)
             if self._additive:
                 self._pixel_errors[:, :, index] = draws.pixel_errors.reshape(self._chunk, 2, self._m)
                 self._surely_visible[:, index] = draws.surely_visible
@@ -492,6 +526,33 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             if key[0] != "_" and f"_{key}" not in info:
                 info[f"_{key}"] = mask
         return terminated, info
+
+
+def _noise_options_per_env(n: int, options: dict) -> list[dict]:
+    """The single env's noise keywords per env: ``noise_model`` (a list or tuple) and ``noise_std``
+    (a list, tuple or 1-d array) may give one value per env; a scalar is every env's. One dict
+    when neither is per env.
+
+    Raises
+    ------
+    ValueError
+        If a per-env ``noise_model`` or ``noise_std`` does not have ``n`` values.
+    """
+    keys = [key for key in ("noise_std", "noise_model") if key in options]
+    per_env = {}
+    for key in keys:
+        value = options[key]
+        array = key == "noise_std" and isinstance(value, np.ndarray) and value.ndim == 1
+        if isinstance(value, (list, tuple)) or array:
+            if len(value) != n:
+                what = "std (px)" if key == "noise_std" else "spec"
+                raise ValueError(
+                    f"{key} must be one {what} for every env or a sequence of num_envs={n} of them, got {len(value)}"
+                )
+            per_env[key] = list(value)
+    if not per_env:
+        return [{key: options[key] for key in keys}]
+    return [{key: per_env[key][index] if key in per_env else options[key] for key in keys} for index in range(n)]
 
 
 def _any_joint(flags: np.ndarray) -> np.ndarray:
