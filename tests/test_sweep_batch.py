@@ -323,3 +323,22 @@ def test_units_come_longest_first_each_run_once_in_equal_batches(monkeypatch):
         assert not (costs[index] == costs[index + 1] and keeps[index + 1] and not keeps[index])
     assert comparison.relative_run_cost("FUNDMAT") > comparison.relative_run_cost("3LAST(rcond=1e-3)") > 1.0
     assert comparison.relative_run_cost("RLS") == 1.0
+
+
+@needs_batches
+def test_every_noise_level_of_an_agent_runs_in_one_batch_with_the_records_of_single_episodes(monkeypatch):
+    """Noise levels mixed in one batched episode (each env its own model, and each run's context
+    measured with its own): KALMAN reads the noise measured at rest, FUNDMAT the weak calibration,
+    ORACLE the privileged channel of every env."""
+    noise = ("0", "0.5", "contaminated(outlier=5,p=0.05)")
+    config = CompareConfig(agents=("KALMAN", "FUNDMAT", "ORACLE"), points=(3,), noise=noise, seeds=2, trajectories=2)
+    units = plan_units(config.tasks())
+    assert len(units) == 3 and all(sorted({task.noise for task in unit}) == sorted(config.noise) for unit in units)
+    assert all(len(unit) == 6 for unit in units)
+    batched = compare(config, jobs=1)
+    monkeypatch.setattr(comparison, "BATCHED_SWEEPS", False)
+    single = compare(config, jobs=1)
+    assert_same_records(batched, single)
+    # The measured noise differs between the levels, so a shared context would give other runs.
+    kalman = [record for record in batched if record["agent"] == "KALMAN" and record["seed"] == 0]
+    assert len({record["index_0"] for record in kalman}) == 3

@@ -16,19 +16,20 @@ The workers import only the project's modules (and ``imports``), never the calle
 module, so an unguarded user script (no ``if __name__ == "__main__":``) works as written; and
 they die with the process that started them, even when it is killed hard.
 
-Batched sweeps. The seeds of a cell (one agent, point count, noise, scenario) run as one
-batched episode where the agent supports it (:func:`agents.experiments.harness.supports_batch`):
-the native vector env steps one env per seed and one batched agent acts on all of them. Each
-run still gets its own record, the one a single episode of its seed gives (a run that fails
+Batched sweeps. The runs of one agent at one point count (every seed at every noise level, in
+one scenario) run as one batched episode where the agent supports it
+(:func:`agents.experiments.harness.supports_batch`): the native vector env steps one env per
+run, each with its run's seed and noise model, and one batched agent acts on all of them. Each
+run still gets its own record, the one a single episode of it gives (a run that fails
 mid-episode stops there, with the same reason, while the others go on), and a partly finished
-cell reruns only its missing seeds. Estimators that read each seed's weak calibration or
-measured noise get them per env (the batch's context holds every seed's); saved policies run
-one episode per seed.
+comparison reruns only its missing runs. Estimators that read each run's weak calibration or
+measured noise get them per env (the batch's context holds every run's, measured as when it
+runs alone); saved policies run one episode per seed.
 
 Ray, for more than one machine (``backend="ray"``, ``vs-gym compare --backend ray``). The
-units of work (a batch of a cell's seeds, or one run) become Ray tasks of one CPU each; the
-records come back to this process as each task finishes and go into the same resumable store,
-so Ctrl-C (or a lost node) keeps what finished, and a rerun does the rest, on Ray or not.
+units of work (a batch of runs of one agent and point count, or one run) become Ray tasks of
+one CPU each; the records come back to this process as each task finishes and go into the same
+resumable store, so Ctrl-C (or a lost node) keeps what finished, and a rerun does the rest, on Ray or not.
 Without an address a local Ray instance of ``jobs`` CPUs is started for the comparison. To use
 a cluster:
 
@@ -548,13 +549,14 @@ def _chunks(group: list[Task], size: int) -> list[tuple[Task, ...]]:
 
 
 def plan_units(tasks: list[Task], batched: bool = True) -> list[tuple[Task, ...]]:
-    """The units of work of ``tasks``, longest first: a batch of every seed of a cell, or one run.
+    """The units of work of ``tasks``, longest first: a batch of runs of one agent and point count, or one run.
 
-    The runs of one agent on one cell (same identity but for the seed) form one unit when the
-    agent supports batched episodes (:func:`agents.experiments.harness.supports_batch`), split
-    into equal units of at most :data:`MAX_BATCH` runs, in the order of ``tasks``; every other
-    run is a unit of its own. A partly finished cell passes only its missing runs, so only its
-    missing seeds are run.
+    The runs of one agent at one point count (the same identity but for the noise model and
+    the seed: every seed at every noise level) form one unit when the agent supports batched
+    episodes (:func:`agents.experiments.harness.supports_batch`), split into equal units of at
+    most :data:`MAX_BATCH` runs, in the order of ``tasks`` (noise level by noise level); every
+    other run is a unit of its own. A partly finished comparison passes only its missing runs,
+    so only they are run.
 
     The units are ordered by their estimated cost (:func:`unit_cost`), longest first, so that
     workers taking them in turn end together (the longest-processing-time rule); among units of
@@ -564,7 +566,7 @@ def plan_units(tasks: list[Task], batched: bool = True) -> list[tuple[Task, ...]
     groups: dict[tuple, list[Task]] = {}
     for task in tasks:
         key = task.key
-        groups.setdefault(key[:3] + key[4:], []).append(task)
+        groups.setdefault(key[:2] + key[4:], []).append(task)  # the identity but for the noise and seed
     units: list[tuple[Task, ...]] = []
     for group in groups.values():
         if batched and len(group) > 1 and harness.supports_batch(group[0].agent, group[0].config.law):
@@ -590,29 +592,38 @@ def _run_unit_with_imports(unit: tuple[Task, ...], imports: tuple[str, ...]) -> 
 
 
 def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
-    """Run the tasks of one cell (one agent, different seeds) as one batched episode.
+    """Run the tasks of one agent at one point count (seeds, noise levels) as one batched episode.
 
-    The native vector env steps one env per seed and one batched agent acts on all of them
-    (:func:`agents.experiments.harness.run_batched_episodes`); each task gets the record and
-    path that :func:`run_task` gives it. If the batched agent raises a numerical error, every
-    task is run alone instead, so that the failing runs fail as they do alone.
+    The native vector env steps one env per task, each with its task's seed and noise model,
+    and one batched agent acts on all of them
+    (:func:`agents.experiments.harness.run_batched_episodes`); each env's measured values
+    (weak calibration, noise at rest) are those of its task run alone
+    (:func:`agents.experiments.harness.batch_context`), so each task gets the record and path
+    that :func:`run_task` gives it. If the batched agent raises a numerical error, every task
+    is run alone instead, so that the failing runs fail as they do alone.
     """
     started = time.perf_counter()
     first = tasks[0]
     config = first.config
     seeds = [task.seed for task in tasks]
+    noises = list(dict.fromkeys(task.noise for task in tasks))
+    env_settings = (config.feature_mode, config.trajectories, config.teach_noise)
     env = harness.make_vector_env(
         len(tasks),
         first.points,
-        first.noise,
-        config.feature_mode,
-        config.trajectories,
-        config.teach_noise,
+        [task.noise for task in tasks] if len(noises) > 1 else first.noise,
+        *env_settings,
         **config.env_options(),
     )
+    # One single env per noise model, on which each run's context is measured as when it runs alone.
+    singles = {noise: harness.make_env(first.points, noise, *env_settings, **config.env_options()) for noise in noises}
     try:
-        # Each env's measured values (weak calibration, noise at rest) are those of its own seed.
-        agent = harness.make_agent(first.agent, env, law=config.law, seed=seeds)
+        context = harness.batch_context(
+            env,
+            [(singles[task.noise], task.seed) for task in tasks],
+            privileged=harness.is_privileged(first.agent, config.law),
+        )
+        agent = harness.make_agent(first.agent, env, law=config.law, context=context)
         kept = {index for index, task in enumerate(tasks) if task.keep_path}
         joints = {index: [] for index in kept}
         references = {index: [] for index in kept}
@@ -635,6 +646,8 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
         stage = env.env.unwrapped.rig.stage
     finally:
         env.close()
+        for single in singles.values():
+            single.close()
     wall = (time.perf_counter() - started) / len(tasks)
     finished = []
     for index, (task, result) in enumerate(zip(tasks, results, strict=True)):
@@ -763,8 +776,8 @@ class ResultStore:
     def add_many(self, finished) -> None:
         """Store finished runs ``(task, record, path or None)`` (a unit's): path files first, then the records.
 
-        The records are appended to ``runs.jsonl`` as one write and synced once (a batch of a
-        cell's seeds finishes at once); a process killed meanwhile leaves whole lines and at
+        The records are appended to ``runs.jsonl`` as one write and synced once (the runs of a
+        batched unit finish at once); a process killed meanwhile leaves whole lines and at
         most one torn last line, which the next opening sets aside (its run is redone).
         """
         finished = list(finished)

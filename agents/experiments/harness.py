@@ -35,6 +35,7 @@ __all__ = [
     "LAWS",
     "RUNAWAY_FEATURE_ERROR_PX",
     "SB3_PREFIX",
+    "batch_context",
     "check_agent_spec",
     "is_privileged",
     "make_agent",
@@ -247,7 +248,7 @@ def law_is_privileged(law: str) -> bool:
     return laws.is_privileged(law)
 
 
-def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, **options):
+def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, context=None, **options):
     """Build agent ``spec`` for ``env`` with what a real controller of this rig would know.
 
     Parameters
@@ -266,6 +267,9 @@ def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, **options
         Seed of the run; the context's weak calibration of ``F`` and noise measurement are drawn
         from streams derived from it, so every agent of a run gets the same context. For a
         vector env, one seed per env (the batch's context holds each run's measured values).
+    context : agents.AgentContext, optional
+        The context of a classical agent, given rather than measured from ``env`` and ``seed``
+        (:func:`batch_context`: a batch of runs with different noise models).
     **options
         Further agent options, passed to :func:`agents.make` unchanged.
 
@@ -279,7 +283,8 @@ def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, **options
         # A residual policy's base gets the same context as the classical agents of this run.
         context = agents.AgentContext.from_env(env, seed=seed) if sb3_is_residual(spec) else None
         return agents.make("SB3", path=sb3_path(spec), env=env, context=context)
-    context = agents.AgentContext.from_env(env, seed=seed, privileged=is_privileged(spec, law))
+    if context is None:
+        context = agents.AgentContext.from_env(env, seed=seed, privileged=is_privileged(spec, law))
     own_law = "law" in agents.registry.own_agent_options(spec)
     return agents.make(spec, context=context, law=None if own_law else law, **options)
 
@@ -589,7 +594,7 @@ def batched_agents_available() -> bool:
 
 
 def supports_batch(spec: str, law: str = "predictive") -> bool:
-    """Whether agent ``spec`` can run the seeds of a cell as one batched episode, with the records of single ones.
+    """Whether agent ``spec`` can run many runs (seeds, noise levels) as one batched episode, as they run alone.
 
     True for a classical agent of the registry whose estimator takes from the context only
     fields that are the same for every seed (:data:`SEED_FREE_CONTEXT_FIELDS`: the step
@@ -622,10 +627,11 @@ def make_vector_env(
     teach_noise: bool = False,
     **env_options,
 ):
-    """The native vector env of ``seeds`` runs of one cell (``gym.make_vec`` of :data:`ENV_ID`).
+    """The native vector env of ``seeds`` runs (``gym.make_vec`` of :data:`ENV_ID`).
 
     Env ``i`` reset with seed ``s_i`` runs exactly the single env of :func:`make_env` reset
-    with ``s_i``; the arguments are :func:`make_env`'s.
+    with ``s_i``; the arguments are :func:`make_env`'s, except that ``noise`` may also be a
+    list of ``seeds`` noise specs, one per env (each env is then the single env of its own).
     """
     return gym.make_vec(
         ENV_ID,
@@ -638,6 +644,38 @@ def make_vector_env(
         n_trajectories=n_trajectories,
         **env_options,
     )
+
+
+def batch_context(vector_env, runs, privileged: bool = False):
+    """The context of a batch of runs on a native vector env: each env's measured values those of its own run.
+
+    Parameters
+    ----------
+    vector_env : gymnasium.vector.VectorEnv
+        The native vector env of the runs (:func:`make_vector_env`), env ``i`` for run ``i``.
+    runs : sequence of (gymnasium.Env, int)
+        Per env, a single env of the same rig, sensor and noise model as env ``i`` (the
+        :func:`make_env` of its run) and the run's seed: env ``i``'s weak calibration and noise
+        measured at rest are ``agents.AgentContext.from_env(env, seed=seed)``, the very context
+        of the run alone, whatever the noise models of the other envs.
+    privileged : bool
+        Bind the ground-truth channels to ``vector_env`` (its ``true_jacobian`` and
+        ``future_desired``, one row per env): for privileged agents and laws only.
+
+    Returns
+    -------
+    agents.AgentContext
+        :meth:`agents.AgentContext.stack` of the runs' contexts.
+    """
+    contexts = [agents.AgentContext.from_env(env, seed=seed) for env, seed in runs]
+    channels = {}
+    if privileged:
+        unwrapped = vector_env.unwrapped
+        channels = {
+            "jacobian_source": getattr(unwrapped, "true_jacobian", None),
+            "reference_source": getattr(unwrapped, "future_desired", None),
+        }
+    return agents.AgentContext.stack(contexts, **channels)
 
 
 def run_batched_episodes(
