@@ -6,8 +6,54 @@ import math
 
 import numpy as np
 
+try:  # the LAPACK gufuncs behind numpy.linalg's svd and solve (see `stacked_svd`)
+    from numpy.linalg import _umath_linalg
+except ImportError:  # pragma: no cover - a numpy without them: the public functions
+    _umath_linalg = None
+
 #: Singular values below this fraction of the largest are treated as zero.
 DEFAULT_RCOND = 1e-6
+
+
+def _raise_not_converged(error, flag):
+    raise np.linalg.LinAlgError("SVD did not converge")
+
+
+def _raise_singular(error, flag):
+    raise np.linalg.LinAlgError("Singular matrix")
+
+
+def stacked_svd(matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``np.linalg.svd(matrices, full_matrices=False)`` of a float64 stack (..., k, n): ``u, s, vt``.
+
+    The same LAPACK gufunc with the same error handling (``LinAlgError`` when it does not
+    converge), so the same bits, without the public function's checks and conversions: for
+    the small stacks of a control step (a 20 x 3 Jacobian, ten 3-joint moves) those cost as
+    much as the decomposition itself.
+    """
+    if _umath_linalg is None:  # pragma: no cover
+        return tuple(np.linalg.svd(matrices, full_matrices=False))
+    with np.errstate(call=_raise_not_converged, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _umath_linalg.svd_s(matrices, signature="d->ddd")
+
+
+def stacked_singular_values(matrices: np.ndarray) -> np.ndarray:
+    """``np.linalg.svd(matrices, compute_uv=False)`` of a float64 stack (..., k, n), as :func:`stacked_svd`."""
+    if _umath_linalg is None:  # pragma: no cover
+        return np.linalg.svd(matrices, compute_uv=False)
+    with np.errstate(call=_raise_not_converged, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _umath_linalg.svd(matrices, signature="d->d")
+
+
+def stacked_solve(matrices: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(matrices, rhs)`` of float64 stacks (..., k, k), (..., k, p), as :func:`stacked_svd`.
+
+    ``LinAlgError`` for a singular matrix, as ``np.linalg.solve``.
+    """
+    if _umath_linalg is None:  # pragma: no cover
+        return np.linalg.solve(matrices, rhs)
+    with np.errstate(call=_raise_singular, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _umath_linalg.solve(matrices, rhs, signature="dd->d")
 
 
 def batched_safe_solve(
@@ -52,7 +98,7 @@ def batched_safe_solve(
         matrices, rhs = np.where(finite[:, None, None], matrices, 0.0), np.where(finite[:, None, None], rhs, 0.0)
     if prior is not None:
         rhs = rhs - matrices @ prior
-    u, singular_values, vt = np.linalg.svd(matrices, full_matrices=False)
+    u, singular_values, vt = stacked_svd(matrices)
     largest = singular_values[:, :1]
     # 1 / s where s is kept, 0 where it is dropped (1 / inf), without a division by zero.
     inverse = 1.0 / np.where(singular_values > rcond * largest, singular_values, np.inf)

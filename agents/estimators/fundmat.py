@@ -10,7 +10,7 @@ from agents.batch import check_env_count, per_env_value
 from agents.estimators.last_moves import LastMovesEstimator
 from agents.estimators.robust import DEFAULT_THRESHOLD, irls_solve, loss_cost, loss_weights
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
-from agents.linalg import DEFAULT_RCOND
+from agents.linalg import DEFAULT_RCOND, stacked_solve
 from vs_gym.validation import check_choice, check_integer, check_number
 
 #: Valid values of ``epipolar_residual``.
@@ -328,6 +328,14 @@ class EpipolarProblem:
 
     def residuals(self, grouped: np.ndarray):
         """Linear (B, P, K, 4) and scaled epipolar (B, P, E) residuals, and the epipolar gradients (B, P, E, 4)."""
+        linear, epipolar, parts = self._residuals(grouped)
+        return linear, epipolar, self._gradient(parts)
+
+    def _residuals(self, grouped: np.ndarray):
+        """:meth:`residuals` without the gradients: what they are made from instead (:meth:`_gradient`).
+
+        The LM needs the gradients of an iterate only to step from it, so not those of its last.
+        """
         products = np.einsum("bprc,bkc->bpkr", grouped, self.joint_steps)  # (B, P, K, 4): G dq of each move
         linear = self._feature_steps_by_point - products
         if self._shared_moves:
@@ -335,12 +343,16 @@ class EpipolarProblem:
         else:
             predicted = np.einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
         a, b = predicted[..., :2], predicted[..., 2:]
-        line1, line2 = self._line1_by_point, self._line2_by_point  # (B, P, E, 2)
-        block_a = a @ self._block_t  # F22 a
-        de_db = block_a + line2
-        epipolar = np.einsum("bper,bper->bpe", b, de_db) + np.einsum("bper,bper->bpe", line1, a)
-        gradient = np.concatenate([b @ self.block + line1, de_db], axis=-1)  # de/da, de/db
-        return linear, self.scale * epipolar, self._gradient_scale * gradient
+        de_db = a @ self._block_t + self._line2_by_point  # F22 a + line2
+        epipolar = np.einsum("bper,bper->bpe", b, de_db) + np.einsum("bper,bper->bpe", self._line1_by_point, a)
+        return linear, self.scale * epipolar, (predicted, de_db)
+
+    def _gradient(self, parts) -> np.ndarray:
+        """The scaled epipolar gradients (B, P, E, 4) from the parts :meth:`_residuals` returns."""
+        predicted, de_db = parts
+        b = predicted[..., 2:]
+        gradient = np.concatenate([b @ self.block + self._line1_by_point, de_db], axis=-1)  # de/da, de/db
+        return self._gradient_scale * gradient
 
     def cost(self, grouped: np.ndarray) -> np.ndarray:
         """Half the sum of squared residuals, per env and point (B, P)."""
@@ -378,34 +390,19 @@ class EpipolarProblem:
         envs, points = grouped.shape[:2]
         # The linear residuals' Gauss-Newton matrix is I_4 (x) dQ^T dQ for every point.
         linear_normal = np.einsum("rs,bij->brisj", np.eye(4), self.linear_normal).reshape(envs, 1, size, size)
-        linear, epipolar, gradient = self.residuals(grouped)
+        linear, epipolar, parts = self._residuals(grouped)
         cost = self._cost(linear, epipolar, robust)
         damping = np.full((envs, points), float(damping))
         done = np.zeros((envs, points), bool)  # points whose cost has stopped changing
-        running = np.ones(envs, bool)  # envs with a point whose cost still changes
         iterations = np.zeros(envs, int)
+        counted = 0  # iterations made by the envs iterated on, not yet in `iterations`
         problem = self  # the problems of the envs still running (all of them until one stops)
         final = positions = None  # once an env has stopped: the batch's estimates, and the running envs' rows
         epipolar_steps = self.epipolar_joint_steps[:, None, :, None, :]
-        for _ in range(max_iterations):
-            if not running.all():  # iterate on the envs still running only (each env's problem is its own)
-                if final is None:
-                    final, positions = grouped.copy(), np.arange(envs)
-                else:
-                    final[positions] = grouped
-                active = np.flatnonzero(running)
-                positions, problem = positions[active], problem._restricted(active)
-                grouped, linear, epipolar = grouped[active], linear[active], epipolar[active]
-                gradient, linear_normal = gradient[active], linear_normal[active]
-                cost, damping, done, running = cost[active], damping[active], done[active], running[active]
-                epipolar_steps = problem.epipolar_joint_steps[:, None, :, None, :]
-                envs = len(active)
-            if positions is None:
-                iterations += 1
-            else:
-                iterations[positions] += 1
+        for iteration in range(max_iterations):
+            counted += 1
             # Rows of the residual Jacobian of the epipolar equations: c * outer(de/dG_row, dq).
-            rows = (gradient[..., :, None] * epipolar_steps).reshape(envs, points, -1, size)  # (B, P, E, 4n)
+            rows = (problem._gradient(parts)[..., :, None] * epipolar_steps).reshape(envs, points, -1, size)
             if robust is None:
                 normal = np.swapaxes(rows, 2, 3) @ rows
                 normal += linear_normal
@@ -415,13 +412,13 @@ class EpipolarProblem:
                 normal, descent = problem._weighted_normal(linear, epipolar, rows, robust)
             diagonal = np.einsum("...ii->...i", normal)  # a view: Marquardt's damping is added in place
             diagonal += damping[..., None] * np.maximum(diagonal, 1e-12)
-            step = np.linalg.solve(normal, descent[..., None])[..., 0]
+            step = stacked_solve(normal, descent[..., None])[..., 0]
             trial = grouped + step.reshape(envs, points, 4, n)
-            trial_linear, trial_epipolar, trial_gradient = problem.residuals(trial)
+            trial_linear, trial_epipolar, trial_parts = problem._residuals(trial)
             trial_cost = problem._cost(trial_linear, trial_epipolar, robust)
             better = trial_cost < cost
             if better.all():  # the common case: every point accepts its step
-                grouped, linear, epipolar, gradient = trial, trial_linear, trial_epipolar, trial_gradient
+                grouped, linear, epipolar, parts = trial, trial_linear, trial_epipolar, trial_parts
                 done |= cost - trial_cost <= tolerance * cost
                 cost = trial_cost
                 damping = damping * 0.1
@@ -429,14 +426,38 @@ class EpipolarProblem:
                 grouped = np.where(better[..., None, None], trial, grouped)
                 linear = np.where(better[..., None, None], trial_linear, linear)
                 epipolar = np.where(better[..., None], trial_epipolar, epipolar)
-                gradient = np.where(better[..., None, None], trial_gradient, gradient)
+                accepted = better[..., None, None]
+                parts = tuple(np.where(accepted, ours, theirs) for ours, theirs in zip(trial_parts, parts, strict=True))
                 done |= better & (cost - trial_cost <= tolerance * cost)
                 cost = np.where(better, trial_cost, cost)
                 # Bounded so that a point rejecting step after step cannot overflow it.
                 damping = np.where(better, damping * 0.1, np.minimum(damping * 10.0, 1e16))
-            running &= ~done.all(axis=1)
-            if not running.any():
+            stopped = done.all(axis=1)  # envs each of whose points' cost has stopped changing
+            if iteration + 1 == max_iterations or not stopped.any():
+                continue
+            if positions is None:
+                iterations += counted
+            else:
+                iterations[positions] += counted
+            counted = 0
+            if stopped.all():
                 break
+            # Iterate on the envs still running only (each env's problem is its own).
+            if final is None:
+                final, positions = grouped.copy(), np.arange(envs)
+            else:
+                final[positions] = grouped
+            active = np.flatnonzero(~stopped)
+            positions, problem = positions[active], problem._restricted(active)
+            grouped, linear, epipolar = grouped[active], linear[active], epipolar[active]
+            parts = tuple(part[active] for part in parts)
+            linear_normal, cost, damping, done = linear_normal[active], cost[active], damping[active], done[active]
+            epipolar_steps = problem.epipolar_joint_steps[:, None, :, None, :]
+            envs = len(active)
+        if positions is None:
+            iterations += counted
+        else:
+            iterations[positions] += counted
         self.iterations = iterations
         if final is not None:
             final[positions] = grouped

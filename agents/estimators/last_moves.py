@@ -6,7 +6,7 @@ import numpy as np
 
 from agents.estimators.base import JacobianEstimator, Move
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT, MoveHistory
-from agents.linalg import DEFAULT_RCOND, batched_safe_solve
+from agents.linalg import DEFAULT_RCOND, batched_safe_solve, stacked_singular_values
 from vs_gym.validation import check_choice, check_integer, check_number
 
 #: Valid values of ``selection``.
@@ -192,7 +192,7 @@ def condition_numbers(joint_steps: np.ndarray, counts: np.ndarray | None = None)
     counts = np.full(len(joint_steps), rows) if counts is None else counts
     if rows < columns:
         return np.full(len(joint_steps), np.inf)
-    singular_values = np.linalg.svd(joint_steps, compute_uv=False)
+    singular_values = stacked_singular_values(joint_steps)
     full_rank = (counts >= columns) & (singular_values[:, -1] > 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(full_rank, singular_values[:, 0] / np.where(full_rank, singular_values[:, -1], 1.0), np.inf)
