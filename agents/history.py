@@ -172,15 +172,12 @@ class MoveHistory(BatchState):
         stored = np.isfinite(squared + feature_step.sum(axis=1)) & (squared >= MIN_JOINT_STEP**2)
         if not stored.any():
             return stored
-        row = np.concatenate(
-            [
-                joint_step,
-                feature_step,
-                move.features_before,
-                0.5 * (move.joints_before + move.joints_after),
-                self.factor1_of(feature_step)[:, None],
-            ],
-            axis=1,
+        fields = (
+            joint_step,
+            feature_step,
+            move.features_before,
+            0.5 * (move.joints_before + move.joints_after),
+            self.factor1_of(feature_step)[:, None],
         )
         every = envs is None and stored.all()  # the common case: each env of the batch stores its move
         if every:
@@ -188,20 +185,24 @@ class MoveHistory(BatchState):
         else:
             targets = np.arange(self.n_envs) if envs is None else envs
             if not stored.all():
-                targets, row = targets[stored], row[stored]
+                targets, fields = targets[stored], tuple(field[stored] for field in fields)
             slots = self.sizes[targets]
         if self._buffer is None:
             self._allocate(joint_step.shape[1], feature_step.shape[1], 64)
         elif slots.max() >= self._buffer.shape[1]:
             self._allocate(joint_step.shape[1], feature_step.shape[1], 2 * self._buffer.shape[1])
+        if every and self.n_envs == 1:  # one env: its new row of the buffer, written field by field in place
+            row = self._buffer[0, slots[0]]
+            for columns, field in zip(self._column_slices, fields, strict=True):
+                row[columns] = field[0]
+            self.sizes = slots + 1  # a new array: a snapshot of the sizes stays exact
+            return stored
+        row = np.concatenate(fields, axis=1)
         if not every:
             self._buffer[targets, slots] = row
             sizes = self.sizes.copy()  # a new array: a snapshot of the sizes stays exact
             sizes[targets] += 1
             self.sizes = sizes
-        elif self.n_envs == 1:
-            self._buffer[0, slots[0]] = row[0]
-            self.sizes = slots + 1  # a new array: a snapshot of the sizes stays exact
         else:
             self._buffer[np.arange(self.n_envs), slots] = row
             self.sizes = slots + 1
@@ -211,6 +212,7 @@ class MoveHistory(BatchState):
         widths = dict(zip(self.FIELDS, (n, m, m, n, 1), strict=True))
         ends = np.cumsum(list(widths.values()))
         self._columns = {name: slice(end - width, end) for (name, width), end in zip(widths.items(), ends, strict=True)}
+        self._column_slices = tuple(self._columns.values())  # in the order of FIELDS
         buffer = np.zeros((self.n_envs, capacity, int(ends[-1])))
         if self._buffer is not None:
             used = len(self)
@@ -357,9 +359,11 @@ def first_of_stable_sort(keys: np.ndarray, count: int) -> np.ndarray:
             candidates = candidates[below | (np.cumsum(values == threshold) <= count - np.count_nonzero(below))]
         return candidates[np.argsort(row[candidates], kind="stable")][None]
     threshold = np.partition(keys, count - 1, axis=1)[:, count - 1 : count]
-    below = keys < threshold
-    ties = keys == threshold
-    wanted = below | (ties & (np.cumsum(ties, axis=1) <= count - np.count_nonzero(below, axis=1)[:, None]))
+    wanted = keys <= threshold  # at least `count` per row: the threshold is a row's count-th smallest key
+    if np.count_nonzero(wanted) != rows * count:  # ties at a threshold: the first columns, as a stable sort
+        below = keys < threshold
+        ties = keys == threshold
+        wanted = below | (ties & (np.cumsum(ties, axis=1) <= count - np.count_nonzero(below, axis=1)[:, None]))
     columns = np.nonzero(wanted)[1].reshape(rows, count)  # row-major: each row's columns in order
     order = np.argsort(np.take_along_axis(keys, columns, axis=1), axis=1, kind="stable")
     return np.take_along_axis(columns, order, axis=1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 
@@ -187,8 +188,9 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
         else:
             epipolar_indices = self.history.rows("sizes", rows)[:, None] - 1
             epipolar_features = self.history.gather("features_before", epipolar_indices, rows)
-        usable = np.isfinite(linear).all(axis=(1, 2))  # an unusable start stays NaN (rolled back)
-        if not usable.all():
+        # An unusable start stays NaN (rolled back); one reduction when all are usable.
+        usable = True if math.isfinite(linear.sum()) else np.isfinite(linear).all(axis=(1, 2))
+        if usable is not True and not usable.all():
             if not usable.any():
                 return linear
             joint_steps, feature_steps, epipolar_indices, epipolar_features = (
@@ -223,9 +225,9 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
             refined = problem.levenberg_marquardt(start, self.warm_iterations, damping=self.warm_damping, robust=robust)
         else:
             refined = problem.levenberg_marquardt(start, self.max_iterations, robust=robust)
-        if not np.isfinite(refined).all():
+        if not math.isfinite(refined.sum()):
             refined = np.where(np.isfinite(refined).all(axis=(1, 2))[:, None, None], refined, start)
-        if usable.all():
+        if usable is True or usable.all():
             return refined
         linear = linear.copy()
         linear[usable] = refined
@@ -287,8 +289,8 @@ class EpipolarProblem:
         )
         before = self.by_point(epipolar_features)  # (B, E, P, 4)
         ones = np.ones(before.shape[:-1] + (1,))
-        camera1 = np.concatenate([before[..., :2], ones], axis=-1)  # [s'; 1]
-        camera2 = np.concatenate([before[..., 2:], ones], axis=-1)  # [s''; 1]
+        homogeneous = np.concatenate([before[..., :2], ones, before[..., 2:], ones], axis=-1)
+        camera1, camera2 = homogeneous[..., :3], homogeneous[..., 3:]  # [s'; 1], [s''; 1]
         self.weight = float(weight)
         # With one F per env (B, 3, 3), each env's F is broadcast over its moves or points (a
         # leading axis of 1), so that every product is, matrix for matrix, a single env's.
@@ -305,7 +307,7 @@ class EpipolarProblem:
             scale = float(weight) / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
         else:
             scale = np.full(before.shape[:-1], float(weight))
-        if epipolar_valid is not None:
+        if epipolar_valid is not None and not epipolar_valid.all():
             scale = np.where(epipolar_valid[:, :, None], scale, 0.0)
         self.scale = np.swapaxes(scale, 1, 2)  # (B, P, E)
         self._gradient_scale = self.scale[..., None]
