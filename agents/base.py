@@ -12,6 +12,7 @@ as a vector environment returns it; the action is the normalised joint step in [
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -462,9 +463,10 @@ class ServoAgent(Agent):
     def _normalised(self, steps: np.ndarray) -> np.ndarray:
         """:meth:`normalise` of a batch of steps (k, n) (float arrays)."""
         actions = steps / self.joint_step_limit
-        if not np.isfinite(actions).all():
+        if not math.isfinite(actions.sum()):  # one reduction: NaN or inf anywhere makes the sum so
             actions = np.where(np.isfinite(actions).all(axis=1)[:, None], actions, 0.0)
-        largest = np.abs(actions).max(axis=1, keepdims=True)
-        if (largest <= 1.0).all():
+        magnitudes = np.abs(actions)
+        if magnitudes.max() <= 1.0:  # the common case: every step within the limits as it is
             return actions
+        largest = magnitudes.max(axis=1, keepdims=True)
         return np.where(largest > 1.0, actions / np.maximum(largest, 1.0), actions)

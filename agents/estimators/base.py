@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,7 +86,7 @@ def _with_rollback(update):
             self.restore(saved)
             raise
         updated = self.rows("J", envs)
-        if np.isfinite(updated).all():  # the common case: no per-env check
+        if math.isfinite(updated.sum()):  # the common case (one reduction: NaN or inf makes the sum so)
             return self.J
         bad = ~np.isfinite(updated).all(axis=(1, 2))
         if bad.any():

@@ -287,31 +287,44 @@ class EpipolarProblem:
             and epipolar_joint_steps.strides == joint_steps.strides
             and np.array_equal(epipolar_joint_steps, joint_steps)
         )
-        before = self.by_point(epipolar_features)  # (B, E, P, 4)
-        ones = np.ones(before.shape[:-1] + (1,))
-        homogeneous = np.concatenate([before[..., :2], ones, before[..., 2:], ones], axis=-1)
+        # The features before each move, per camera and point: (B, E, 2, P, 2), views.
+        before = epipolar_features.reshape(epipolar_features.shape[:-1] + (2, self.n_points, 2))
+        ones = np.ones(before.shape[:-3] + (self.n_points, 1))
+        homogeneous = np.concatenate([before[..., 0, :, :], ones, before[..., 1, :, :], ones], axis=-1)
         camera1, camera2 = homogeneous[..., :3], homogeneous[..., 3:]  # [s'; 1], [s''; 1]
         self.weight = float(weight)
-        # With one F per env (B, 3, 3), each env's F is broadcast over its moves or points (a
-        # leading axis of 1), so that every product is, matrix for matrix, a single env's.
+        # Products with F are one matrix product per env, all its moves and points stacked as
+        # rows (`_by_f`): with one F per env (B, 3, 3) as with a shared one, so that every product
+        # is, matrix for matrix, a single env's (and far fewer than one per move or point).
         per_env = np.ndim(fundamental) == 3
-        self.block = fundamental[:, None, :2, :2] if per_env else fundamental[:2, :2]  # F22: (B, 1, 2, 2) or (2, 2)
+        self.block = fundamental[:, :2, :2] if per_env else fundamental[:2, :2]  # F22: (B, 2, 2) or (2, 2)
         self._block_t = np.swapaxes(self.block, -1, -2)
-        to_image2 = np.swapaxes(fundamental[:, None, :2, :], -1, -2) if per_env else fundamental[:2, :].T
-        to_image1 = fundamental[:, None, :, :2] if per_env else fundamental[:, :2]
+        to_image2 = np.swapaxes(fundamental[:, :2, :], -1, -2) if per_env else fundamental[:2, :].T
+        to_image1 = fundamental[:, :, :2] if per_env else fundamental[:, :2]
         # e = b^T F22 a + b . line2 + line1 . a, with a = J' dq, b = J'' dq.
-        self.line2 = camera1 @ to_image2  # (B, E, P, 2): F [s'; 1], normal of the line in image 2
-        self.line1 = camera2 @ to_image1  # (B, E, P, 2): ([s''; 1]^T F)_{1:2}
+        self.line2 = self._by_f(camera1, to_image2)  # (B, E, P, 2): F [s'; 1], normal of the line in image 2
+        self.line1 = self._by_f(camera2, to_image1)  # (B, E, P, 2): ([s''; 1]^T F)_{1:2}
         self._line1_by_point, self._line2_by_point = np.swapaxes(self.line1, 1, 2), np.swapaxes(self.line2, 1, 2)
         if distance:
             scale = float(weight) / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
         else:
-            scale = np.full(before.shape[:-1], float(weight))
+            scale = np.full(ones.shape[:-1], float(weight))
         if epipolar_valid is not None and not epipolar_valid.all():
             scale = np.where(epipolar_valid[:, :, None], scale, 0.0)
         self.scale = np.swapaxes(scale, 1, 2)  # (B, P, E)
         self._gradient_scale = self.scale[..., None]
         self.linear_normal = np.swapaxes(joint_steps, 1, 2) @ joint_steps  # (B, n, n): each of the 4 rows' block of H
+
+    @staticmethod
+    def _by_f(rows: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+        """``rows @ matrix`` for rows (B, X, Y, i) and a shared (i, j) or per-env (B, i, j) matrix: (B, X, Y, j).
+
+        One matrix product per env (its X Y rows stacked; a view when they can be, as the
+        slices of the features and of the predicted changes are), not one per X.
+        """
+        envs, first, second, width = rows.shape
+        product = rows.reshape(envs, first * second, width) @ matrix
+        return product.reshape(envs, first, second, product.shape[-1])
 
     def by_point(self, rows: np.ndarray) -> np.ndarray:
         """Feature vectors (..., m) regrouped as (..., P, 4): ``(u', v', u'', v'')`` per point."""
@@ -345,7 +358,7 @@ class EpipolarProblem:
         else:
             predicted = np.einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
         a, b = predicted[..., :2], predicted[..., 2:]
-        de_db = a @ self._block_t + self._line2_by_point  # F22 a + line2
+        de_db = self._by_f(a, self._block_t) + self._line2_by_point  # F22 a + line2
         epipolar = np.einsum("bper,bper->bpe", b, de_db) + np.einsum("bper,bper->bpe", self._line1_by_point, a)
         return linear, self.scale * epipolar, (predicted, de_db)
 
@@ -353,7 +366,7 @@ class EpipolarProblem:
         """The scaled epipolar gradients (B, P, E, 4) from the parts :meth:`_residuals` returns."""
         predicted, de_db = parts
         b = predicted[..., 2:]
-        gradient = np.concatenate([b @ self.block + self._line1_by_point, de_db], axis=-1)  # de/da, de/db
+        gradient = np.concatenate([self._by_f(b, self.block) + self._line1_by_point, de_db], axis=-1)  # de/da, de/db
         return self._gradient_scale * gradient
 
     def cost(self, grouped: np.ndarray) -> np.ndarray:
@@ -469,7 +482,7 @@ class EpipolarProblem:
     def _restricted(self, envs: np.ndarray) -> EpipolarProblem:
         """The problems of the envs ``envs`` (indices) alone, every per-env array indexed: the LM's running envs."""
         part = copy.copy(self)
-        for name in self._PER_ENV + (("block", "_block_t") if self.block.ndim == 4 else ()):  # F per env or not
+        for name in self._PER_ENV + (("block", "_block_t") if self.block.ndim == 3 else ()):  # F per env or not
             setattr(part, name, getattr(self, name)[envs])
         return part
 
