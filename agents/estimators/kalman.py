@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from agents.batch import check_env_count, env_rows, per_env_value
@@ -261,13 +263,17 @@ class KalmanEstimator(JacobianEstimator):
         Where ``updated`` (k,) is False (a tiny move) or the new state or covariance is not
         finite (a corrupted measurement, a singular system), the env keeps all it had.
         """
-        keep = ~updated | ~(
-            np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
-        )
+        # The common case, every env updated and finite, with one reduction per array (NaN or
+        # inf anywhere makes a sum so).
+        keep = None
+        if not (updated.all() and math.isfinite(state.sum()) and math.isfinite(covariance.sum())):
+            keep = ~updated | ~(
+                np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
+            )
         count, m, n = len(state), *self.J.shape[1:]
         covariance = 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
         values = {"x": state, "P": covariance, "K": gain, **(extra or {})}
-        if keep.any():  # else (the common case) every env takes its update as it is
+        if keep is not None and keep.any():  # else every env takes its update as it is
             for name, value in values.items():
                 old = getattr(self, name)
                 if old is None:

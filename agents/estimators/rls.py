@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
@@ -102,8 +104,11 @@ class RLSEstimator(JacobianEstimator):
         """``P`` (k, n, n) with its eigenvalues clipped to [0, ``max_covariance``]."""
         # The trace bounds the largest eigenvalue from above, so the eigendecomposition is only
         # paid for when a bound may be exceeded.
+        traces = np.trace(covariance, axis1=1, axis2=2)
+        if traces.max() <= self.max_covariance and math.isfinite(covariance.sum()):  # the common case
+            return covariance
         finite = np.isfinite(covariance).all(axis=(1, 2))
-        within = finite & (np.trace(covariance, axis1=1, axis2=2) <= self.max_covariance)
+        within = finite & (traces <= self.max_covariance)
         if within.all():
             return covariance
         n = covariance.shape[1]
