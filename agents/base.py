@@ -12,7 +12,6 @@ as a vector environment returns it; the action is the normalised joint step in [
 from __future__ import annotations
 
 import inspect
-import math
 from collections.abc import Callable
 
 import numpy as np
@@ -20,7 +19,7 @@ import numpy as np
 from agents.context import AgentContext, channel_rows
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
 from agents.laws import ControlLaw, make_law
-from agents.linalg import batched_safe_solve
+from agents.linalg import all_finite, batched_safe_solve
 from vs_gym.validation import check_number
 
 
@@ -463,7 +462,7 @@ class ServoAgent(Agent):
     def _normalised(self, steps: np.ndarray) -> np.ndarray:
         """:meth:`normalise` of a batch of steps (k, n) (float arrays)."""
         actions = steps / self.joint_step_limit
-        if not math.isfinite(actions.sum()):  # one reduction: NaN or inf anywhere makes the sum so
+        if not all_finite(actions):
             actions = np.where(np.isfinite(actions).all(axis=1)[:, None], actions, 0.0)
         magnitudes = np.abs(actions)
         if magnitudes.max() <= 1.0:  # the common case: every step within the limits as it is

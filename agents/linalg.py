@@ -15,6 +15,16 @@ except ImportError:  # pragma: no cover - a numpy without them: the public funct
 DEFAULT_RCOND = 1e-6
 
 
+def all_finite(values: np.ndarray) -> bool:
+    """Whether every entry of the float array ``values`` is finite, by one dot product, for fast paths.
+
+    A sum of squares: NaN or inf anywhere makes it so, it never computes inf - inf (so never
+    warns), and it is one BLAS call. Entries beyond about 1e154 overflow it: False then means
+    "maybe not", and a caller takes its exact (slower) path.
+    """
+    return math.isfinite(np.vdot(values, values))
+
+
 def _raise_not_converged(error, flag):
     raise np.linalg.LinAlgError("SVD did not converge")
 

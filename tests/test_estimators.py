@@ -23,7 +23,7 @@ from agents.estimators import (
 from agents.estimators.base import MIN_JOINT_STEP
 from agents.estimators.fundmat import EpipolarProblem
 from agents.history import MoveHistory, first_of_stable_sort
-from agents.linalg import safe_solve
+from agents.linalg import all_finite, safe_solve, stacked_singular_values, stacked_solve, stacked_svd
 
 M, N = 20, 3  # five points, three joints
 
@@ -51,6 +51,37 @@ def random_steps(count, seed=1):
 
 
 # --- linear algebra ------------------------------------------------------------------------
+def test_stacked_lapack_calls_are_numpys_to_the_bit_and_raise_as_numpy_does():
+    """The gufunc shortcuts against numpy.linalg's public functions: same bits, same errors."""
+    rng = np.random.default_rng(11)
+    for shape in [(1, 20, 3), (4, 10, 3), (2, 5, 12, 12), (3, 3, 7)]:
+        stack = rng.normal(size=shape)[..., ::-1]  # a non-contiguous view too
+        for ours, theirs in zip(stacked_svd(stack), np.linalg.svd(stack, full_matrices=False), strict=True):
+            np.testing.assert_array_equal(ours, theirs)
+        np.testing.assert_array_equal(stacked_singular_values(stack), np.linalg.svd(stack, compute_uv=False))
+    square, rhs = rng.normal(size=(2, 5, 12, 12)), rng.normal(size=(2, 5, 12, 1))
+    np.testing.assert_array_equal(stacked_solve(square, rhs), np.linalg.solve(square, rhs))
+    singular = square.copy()
+    singular[1, 2] = 0.0
+    with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
+        np.linalg.solve(singular, rhs)
+    with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
+        stacked_solve(singular, rhs)
+
+
+def test_all_finite_is_isfinite_all_and_never_warns():
+    rng = np.random.default_rng(12)
+    with np.errstate(invalid="raise"):  # inf - inf would raise here: the check never computes it
+        for _ in range(300):
+            values = rng.normal(size=(int(rng.integers(1, 4)), 6, 3)) * 10.0 ** rng.integers(-300, 150)
+            flat = values.reshape(-1)
+            for _ in range(int(rng.integers(0, 3))):
+                flat[rng.integers(flat.size)] = rng.choice([np.nan, np.inf, -np.inf])
+            assert all_finite(values) == bool(np.isfinite(values).all())
+    # Beyond about 1e154 the sum of squares overflows: "maybe not finite", never a false "finite".
+    assert not all_finite(np.array([1e200]))
+
+
 def test_safe_solve_keeps_prior_in_undetermined_directions():
     rng = np.random.default_rng(3)
     truth = rng.normal(size=(N, 4))

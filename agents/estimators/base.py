@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from agents.batch import BatchState, as_rows
+from agents.linalg import all_finite
 
 #: Moves shorter than this (joint-space norm, mm and deg mixed) carry no information about J
 #: (the stage's precision is 0.001 mm / deg): the move history and the recursive estimators
@@ -86,7 +86,7 @@ def _with_rollback(update):
             self.restore(saved)
             raise
         updated = self.rows("J", envs)
-        if math.isfinite(updated.sum()):  # the common case (one reduction: NaN or inf makes the sum so)
+        if all_finite(updated):  # the common case: no per-env check
             return self.J
         bad = ~np.isfinite(updated).all(axis=(1, 2))
         if bad.any():

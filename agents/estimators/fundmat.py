@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 
@@ -11,7 +10,7 @@ from agents.batch import check_env_count, per_env_value
 from agents.estimators.last_moves import LastMovesEstimator
 from agents.estimators.robust import DEFAULT_THRESHOLD, irls_solve, loss_cost, loss_weights
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
-from agents.linalg import DEFAULT_RCOND, stacked_solve
+from agents.linalg import DEFAULT_RCOND, all_finite, stacked_solve
 from vs_gym.validation import check_choice, check_integer, check_number
 
 #: Valid values of ``epipolar_residual``.
@@ -188,8 +187,8 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
         else:
             epipolar_indices = self.history.rows("sizes", rows)[:, None] - 1
             epipolar_features = self.history.gather("features_before", epipolar_indices, rows)
-        # An unusable start stays NaN (rolled back); one reduction when all are usable.
-        usable = True if math.isfinite(linear.sum()) else np.isfinite(linear).all(axis=(1, 2))
+        # An unusable start stays NaN (rolled back).
+        usable = True if all_finite(linear) else np.isfinite(linear).all(axis=(1, 2))
         if usable is not True and not usable.all():
             if not usable.any():
                 return linear
@@ -225,7 +224,7 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
             refined = problem.levenberg_marquardt(start, self.warm_iterations, damping=self.warm_damping, robust=robust)
         else:
             refined = problem.levenberg_marquardt(start, self.max_iterations, robust=robust)
-        if not math.isfinite(refined.sum()):
+        if not all_finite(refined):
             refined = np.where(np.isfinite(refined).all(axis=(1, 2))[:, None, None], refined, start)
         if usable is True or usable.all():
             return refined

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from agents.batch import check_env_count, env_rows, per_env_value
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
+from agents.linalg import all_finite
 from vs_gym.validation import check_number
 
 #: Default feature noise sigma (px): the paper's bound on the centroid detection error.
@@ -263,10 +262,8 @@ class KalmanEstimator(JacobianEstimator):
         Where ``updated`` (k,) is False (a tiny move) or the new state or covariance is not
         finite (a corrupted measurement, a singular system), the env keeps all it had.
         """
-        # The common case, every env updated and finite, with one reduction per array (NaN or
-        # inf anywhere makes a sum so).
-        keep = None
-        if not (updated.all() and math.isfinite(state.sum()) and math.isfinite(covariance.sum())):
+        keep = None  # the common case: every env updated, every value finite
+        if not (updated.all() and all_finite(state) and all_finite(covariance)):
             keep = ~updated | ~(
                 np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
             )

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
+from agents.linalg import all_finite
 from vs_gym.validation import check_number
 
 #: Default bound on the eigenvalues of P ((mm or deg)^-2): see :class:`RLSEstimator`.
@@ -105,7 +104,7 @@ class RLSEstimator(JacobianEstimator):
         # The trace bounds the largest eigenvalue from above, so the eigendecomposition is only
         # paid for when a bound may be exceeded.
         traces = np.trace(covariance, axis1=1, axis2=2)
-        if traces.max() <= self.max_covariance and math.isfinite(covariance.sum()):  # the common case
+        if traces.max() <= self.max_covariance and all_finite(covariance):  # the common case
             return covariance
         finite = np.isfinite(covariance).all(axis=(1, 2))
         within = finite & (traces <= self.max_covariance)
