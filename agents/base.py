@@ -19,7 +19,7 @@ import numpy as np
 from agents.context import AgentContext, channel_rows
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
 from agents.laws import ControlLaw, make_law
-from agents.linalg import batched_safe_solve
+from agents.linalg import all_finite, batched_safe_solve
 from vs_gym.validation import check_number
 
 
@@ -462,9 +462,10 @@ class ServoAgent(Agent):
     def _normalised(self, steps: np.ndarray) -> np.ndarray:
         """:meth:`normalise` of a batch of steps (k, n) (float arrays)."""
         actions = steps / self.joint_step_limit
-        if not np.isfinite(actions).all():
+        if not all_finite(actions):
             actions = np.where(np.isfinite(actions).all(axis=1)[:, None], actions, 0.0)
-        largest = np.abs(actions).max(axis=1, keepdims=True)
-        if (largest <= 1.0).all():
+        magnitudes = np.abs(actions)
+        if magnitudes.max() <= 1.0:  # the common case: every step within the limits as it is
             return actions
+        largest = magnitudes.max(axis=1, keepdims=True)
         return np.where(largest > 1.0, actions / np.maximum(largest, 1.0), actions)

@@ -6,6 +6,7 @@ import numpy as np
 
 from agents.batch import check_env_count, env_rows, per_env_value
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
+from agents.linalg import all_finite
 from vs_gym.validation import check_number
 
 #: Default feature noise sigma (px): the paper's bound on the centroid detection error.
@@ -261,13 +262,15 @@ class KalmanEstimator(JacobianEstimator):
         Where ``updated`` (k,) is False (a tiny move) or the new state or covariance is not
         finite (a corrupted measurement, a singular system), the env keeps all it had.
         """
-        keep = ~updated | ~(
-            np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
-        )
+        keep = None  # the common case: every env updated, every value finite
+        if not (updated.all() and all_finite(state) and all_finite(covariance)):
+            keep = ~updated | ~(
+                np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
+            )
         count, m, n = len(state), *self.J.shape[1:]
         covariance = 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
         values = {"x": state, "P": covariance, "K": gain, **(extra or {})}
-        if keep.any():  # else (the common case) every env takes its update as it is
+        if keep is not None and keep.any():  # else every env takes its update as it is
             for name, value in values.items():
                 old = getattr(self, name)
                 if old is None:
