@@ -330,19 +330,23 @@ class ServoAgent(Agent):
             starts = np.asarray(episode_start, bool).reshape(-1)
             if starts.any():
                 self._start_episodes(starts)
-        previous_desired = self._learn(joints, features, desired)
-        actions = self._act(joints, features, desired, previous_desired).astype(np.float32)
+        previous_desired, ready = self._learn(joints, features, desired)
+        actions = self._act(joints, features, desired, previous_desired, ready).astype(np.float32)
         return (actions if batched else actions[0]), state
 
-    def _learn(self, joints, features, desired) -> np.ndarray:
-        """Feed each env's last move to its estimator (or exploration); returns the previous references."""
+    def _learn(self, joints, features, desired) -> tuple[np.ndarray, bool]:
+        """Feed each env's last move to its estimator (or exploration).
+
+        Returns the previous references, and True if every env had an estimate already (so
+        still has one: an update that fails rolls back), False if that is not known.
+        """
         estimator, has_previous = self._estimator, self._has_previous
         previous, self._previous = self._previous, (joints, features, desired)
         if previous is None or not has_previous.all():
             # A first observation (of the batch, or of an episode) has no move to learn from.
             self._has_previous = np.ones(len(joints), bool)
             if not has_previous.any():
-                return desired
+                return desired, False
         else:
             has_previous = None  # every env has a previous observation: no masks
         previous_joints, previous_features, previous_desired = previous
@@ -354,19 +358,23 @@ class ServoAgent(Agent):
         elif updating.any():
             rows = np.flatnonzero(updating)
             estimator.update(move.rows(rows), rows)
-        if not ready.all():
+        all_ready = bool(ready.all())
+        if not all_ready:
             exploring = ~ready if has_previous is None else has_previous & ~ready
             if exploring.any():
                 self._explore(move, exploring)
         if has_previous is None:
-            return previous_desired
-        return np.where(has_previous[:, None], previous_desired, desired)
+            return previous_desired, all_ready
+        return np.where(has_previous[:, None], previous_desired, desired), all_ready
 
-    def _act(self, joints, features, desired, previous_desired) -> np.ndarray:
-        """Actions (N, n): the law's where an env has an estimate, the exploration's elsewhere."""
+    def _act(self, joints, features, desired, previous_desired, all_ready: bool = False) -> np.ndarray:
+        """Actions (N, n): the law's where an env has an estimate, the exploration's elsewhere.
+
+        ``all_ready``: every env is known to have an estimate (else the estimator is asked).
+        """
         estimator = self._estimator
-        ready = estimator.ready
-        if ready.all():
+        ready = None if all_ready else estimator.ready
+        if all_ready or ready.all():
             jacobian = estimator.J.copy()
             self._last_jacobian = jacobian
             actions = self._normalised(self._law.joint_step(jacobian, features, joints, desired, previous_desired))

@@ -277,7 +277,7 @@ class EpipolarProblem:
         self.joint_steps = joint_steps  # (B, K, n)
         # Feature rows grouped by point: (B, K, P, 4) with (u', v', u'', v'').
         self.feature_steps = self.by_point(feature_steps)
-        self._feature_steps_by_point = np.swapaxes(self.feature_steps, 1, 2)  # (B, P, K, 4)
+        self._feature_steps_by_point = self.feature_steps.swapaxes(1, 2)  # (B, P, K, 4)
         self.epipolar_joint_steps = epipolar_joint_steps  # (B, E, n)
         # FUNDMAT writes eq. 20 for the moves of eq. 2 (``epipolar_moves="selected"``): the same
         # arrays, so the predicted feature changes of both are one product.
@@ -297,22 +297,22 @@ class EpipolarProblem:
         # is, matrix for matrix, a single env's (and far fewer than one per move or point).
         per_env = np.ndim(fundamental) == 3
         self.block = fundamental[:, :2, :2] if per_env else fundamental[:2, :2]  # F22: (B, 2, 2) or (2, 2)
-        self._block_t = np.swapaxes(self.block, -1, -2)
-        to_image2 = np.swapaxes(fundamental[:, :2, :], -1, -2) if per_env else fundamental[:2, :].T
+        self._block_t = self.block.swapaxes(-1, -2)
+        to_image2 = fundamental[:, :2, :].swapaxes(-1, -2) if per_env else fundamental[:2, :].T
         to_image1 = fundamental[:, :, :2] if per_env else fundamental[:, :2]
         # e = b^T F22 a + b . line2 + line1 . a, with a = J' dq, b = J'' dq.
         self.line2 = self._by_f(camera1, to_image2)  # (B, E, P, 2): F [s'; 1], normal of the line in image 2
         self.line1 = self._by_f(camera2, to_image1)  # (B, E, P, 2): ([s''; 1]^T F)_{1:2}
-        self._line1_by_point, self._line2_by_point = np.swapaxes(self.line1, 1, 2), np.swapaxes(self.line2, 1, 2)
+        self._line1_by_point, self._line2_by_point = self.line1.swapaxes(1, 2), self.line2.swapaxes(1, 2)
         if distance:
             scale = float(weight) / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
         else:
             scale = np.full(ones.shape[:-1], float(weight))
         if epipolar_valid is not None and not epipolar_valid.all():
             scale = np.where(epipolar_valid[:, :, None], scale, 0.0)
-        self.scale = np.swapaxes(scale, 1, 2)  # (B, P, E)
+        self.scale = scale.swapaxes(1, 2)  # (B, P, E)
         self._gradient_scale = self.scale[..., None]
-        self.linear_normal = np.swapaxes(joint_steps, 1, 2) @ joint_steps  # (B, n, n): each of the 4 rows' block of H
+        self.linear_normal = joint_steps.swapaxes(1, 2) @ joint_steps  # (B, n, n): each of the 4 rows' block of H
 
     @staticmethod
     def _by_f(rows: np.ndarray, matrix: np.ndarray) -> np.ndarray:
@@ -328,12 +328,12 @@ class EpipolarProblem:
     def by_point(self, rows: np.ndarray) -> np.ndarray:
         """Feature vectors (..., m) regrouped as (..., P, 4): ``(u', v', u'', v'')`` per point."""
         shaped = rows.reshape(rows.shape[:-1] + (2, self.n_points, 2))
-        return np.swapaxes(shaped, -3, -2).reshape(rows.shape[:-1] + (self.n_points, 4))
+        return shaped.swapaxes(-3, -2).reshape(rows.shape[:-1] + (self.n_points, 4))
 
     def jacobian_by_point(self, jacobian: np.ndarray) -> np.ndarray:
         """J (B, m, n) (or one (m, n)) as (B, P, 4, n)."""
         jacobian = jacobian[None] if jacobian.ndim == 2 else jacobian
-        return np.moveaxis(self.by_point(np.swapaxes(jacobian, 1, 2)), 1, 3)
+        return self.by_point(jacobian.swapaxes(1, 2)).transpose(0, 2, 3, 1)  # np.moveaxis(., 1, 3)
 
     def jacobian_from_points(self, grouped: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`jacobian_by_point`: (B, P, 4, n) to J (B, m, n)."""
@@ -418,7 +418,7 @@ class EpipolarProblem:
             # Rows of the residual Jacobian of the epipolar equations: c * outer(de/dG_row, dq).
             rows = (problem._gradient(parts)[..., :, None] * epipolar_steps).reshape(envs, points, -1, size)
             if robust is None:
-                normal = np.swapaxes(rows, 2, 3) @ rows
+                normal = rows.swapaxes(2, 3) @ rows
                 normal += linear_normal
                 descent = np.einsum("bpkr,bkc->bprc", linear, problem.joint_steps).reshape(envs, points, size)
                 descent -= np.einsum("bpei,bpe->bpi", rows, epipolar)

@@ -268,7 +268,7 @@ class KalmanEstimator(JacobianEstimator):
                 np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
             )
         count, m, n = len(state), *self.J.shape[1:]
-        covariance = 0.5 * (covariance + np.swapaxes(covariance, -1, -2))
+        covariance = 0.5 * (covariance + covariance.swapaxes(-1, -2))
         values = {"x": state, "P": covariance, "K": gain, **(extra or {})}
         if keep is not None and keep.any():  # else every env takes its update as it is
             for name, value in values.items():

@@ -178,8 +178,8 @@ class LastMovesEstimator(JacobianEstimator):
         ``indices`` (k, K) are the moves' indices in :attr:`history` (-1: a zero row of
         padding), ``envs`` the envs; NaN for an env whose solve is unusable.
         """
-        prior = np.swapaxes(self.rows("J", envs), 1, 2)
-        return np.swapaxes(batched_safe_solve(joint_steps, feature_steps, self.rcond, prior), 1, 2)
+        prior = self.rows("J", envs).swapaxes(1, 2)
+        return batched_safe_solve(joint_steps, feature_steps, self.rcond, prior).swapaxes(1, 2)
 
 
 def condition_numbers(joint_steps: np.ndarray, counts: np.ndarray | None = None) -> np.ndarray:

@@ -90,7 +90,7 @@ class RLSEstimator(JacobianEstimator):
         new_covariance = (
             covariance - gain[:, :, None] * (gain * denominator[:, None])[:, None, :]
         ) / self.forgetting_factor
-        new_covariance = self._bounded(0.5 * (new_covariance + np.swapaxes(new_covariance, 1, 2)))
+        new_covariance = self._bounded(0.5 * (new_covariance + new_covariance.swapaxes(1, 2)))
         if every:  # the common case: no env skips the move
             self.put("J", envs, new_jacobian)
             self.put("P", envs, new_covariance)
