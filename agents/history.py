@@ -21,6 +21,7 @@ import numpy as np
 
 from agents.batch import BatchState
 from agents.estimators.base import MIN_JOINT_STEP, Move
+from agents.linalg import einsum
 from vs_gym.validation import check_number
 
 #: Default R (px): the estimated feature error, about 1 px for five dots (paper section 3.1).
@@ -157,7 +158,7 @@ class MoveHistory(BatchState):
 
     def factor1_of(self, feature_steps) -> np.ndarray:
         """Factor1 (eq. 13) of moves with feature changes ``feature_steps`` (..., m) (px)."""
-        size = np.sqrt(np.einsum("...i,...i->...", feature_steps, feature_steps))
+        size = np.sqrt(einsum("...i,...i->...", feature_steps, feature_steps))
         return 1.0 / (1.0 + np.abs(size - self.reliable_increment) / self.feature_error)
 
     def add(self, move: Move, envs=None) -> np.ndarray:
@@ -167,7 +168,7 @@ class MoveHistory(BatchState):
         """
         move = move.as_batch()
         joint_step, feature_step = move.joint_step, move.feature_step
-        squared = np.einsum("ec,ec->e", joint_step, joint_step)
+        squared = einsum("ec,ec->e", joint_step, joint_step)
         # One reduction per move: NaN or inf anywhere makes the sum non-finite.
         stored = np.isfinite(squared + feature_step.sum(axis=1)) & (squared >= MIN_JOINT_STEP**2)
         if not stored.any():
@@ -248,7 +249,7 @@ class MoveHistory(BatchState):
         if moves is None:
             moves = self.gather(None, self._all(envs) if indices is None else indices, envs)
         difference = joints[:, None, :] - self.field(moves, "midpoints")
-        distance = np.sqrt(np.einsum("eki,eki->ek", difference, difference))
+        distance = np.sqrt(einsum("eki,eki->ek", difference, difference))
         return np.maximum(distance, self.min_distance)
 
     def reliability(self, joints, indices=None, envs=None, moves=None) -> np.ndarray:
@@ -316,7 +317,7 @@ class MoveHistory(BatchState):
             return np.full((len(sizes), count), -1)
         stored = self._buffer[:, start:stop] if envs is None else self._buffer[envs, start:stop]
         difference = joints[:, None, :] - stored[..., self._columns["midpoints"]]
-        distance = np.sqrt(np.einsum("eki,eki->ek", difference, difference))
+        distance = np.sqrt(einsum("eki,eki->ek", difference, difference))
         reliability = stored[..., self._columns["factor1"]][..., 0] / np.maximum(distance, self.min_distance)
         length = stop - start
         if length < count or not (sizes == stop).all():

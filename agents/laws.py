@@ -32,7 +32,7 @@ import numpy as np
 
 from agents.batch import BatchState
 from agents.context import channel_rows
-from agents.linalg import batched_safe_solve
+from agents.linalg import batched_safe_solve, einsum
 from vs_gym.validation import check_integer, check_number, parse_spec
 
 __all__ = [
@@ -243,7 +243,7 @@ class ReferencePredictor(BatchState):
         # At a link the fit restarts from the last reference (linked trajectories share it).
         count = np.minimum(np.where(link, 1, count) + 1, self.window)
         references = np.concatenate([references[:, 1:], reference[:, None]], axis=1)
-        prediction = np.einsum("ew,ewm->em", self._weights[count], references)
+        prediction = einsum("ew,ewm->em", self._weights[count], references)
         self.put("references", envs, references)
         self.put("count", envs, count)
         self.put("links", envs, self.rows("links", envs) + link)
@@ -318,7 +318,7 @@ class FilteredLaw(ControlLaw):
             self.put("estimate", None, np.full((self.n_envs,) + features.shape[1:], np.nan))
             self.put("previous_joints", None, np.full((self.n_envs,) + joints.shape[1:], np.nan))
         previous = self.rows("estimate", envs)
-        predicted = previous + np.einsum("erc,ec->er", jacobian, joints - self.rows("previous_joints", envs))
+        predicted = previous + einsum("erc,ec->er", jacobian, joints - self.rows("previous_joints", envs))
         estimate = predicted + self.feature_gain * (features - predicted)
         # The first call after a reset (no estimate yet), or a non-finite one, starts at the measurement.
         estimate = np.where(np.isfinite(estimate).all(axis=1)[:, None], estimate, features)
@@ -431,7 +431,7 @@ class DelayCompensatingLaw(ControlLaw):
             if self.pending is None:  # the last `delay` commands of each env, oldest first (zero at a start)
                 self.put("pending", None, np.zeros((self.n_envs, self.delay, n)))
             pending = self.rows("pending", envs)
-            features = features + np.einsum("erc,ec->er", jacobian, pending.sum(axis=1))
+            features = features + einsum("erc,ec->er", jacobian, pending.sum(axis=1))
         target = self.gain * (desired - features) + (self.delay + 1) * (desired - previous_desired)
         step = _solve(jacobian, target)
         if self.delay:

@@ -11,6 +11,11 @@ try:  # the LAPACK gufuncs behind numpy.linalg's svd and solve (see `stacked_svd
 except ImportError:  # pragma: no cover - a numpy without them: the public functions
     _umath_linalg = None
 
+try:  # np.einsum without `optimize` calls this C function: the same computation, without the dispatch wrapper
+    from numpy._core.multiarray import c_einsum as einsum
+except ImportError:  # pragma: no cover
+    einsum = np.einsum
+
 #: Singular values below this fraction of the largest are treated as zero.
 DEFAULT_RCOND = 1e-6
 

@@ -23,7 +23,7 @@ from agents.estimators import (
 from agents.estimators.base import MIN_JOINT_STEP
 from agents.estimators.fundmat import EpipolarProblem
 from agents.history import MoveHistory, first_of_stable_sort
-from agents.linalg import all_finite, safe_solve, stacked_singular_values, stacked_solve, stacked_svd
+from agents.linalg import all_finite, einsum, safe_solve, stacked_singular_values, stacked_solve, stacked_svd
 
 M, N = 20, 3  # five points, three joints
 
@@ -52,13 +52,15 @@ def random_steps(count, seed=1):
 
 # --- linear algebra ------------------------------------------------------------------------
 def test_stacked_lapack_calls_are_numpys_to_the_bit_and_raise_as_numpy_does():
-    """The gufunc shortcuts against numpy.linalg's public functions: same bits, same errors."""
+    """The shortcuts (LAPACK gufuncs, einsum's C function) against numpy's public functions: same bits, same errors."""
     rng = np.random.default_rng(11)
     for shape in [(1, 20, 3), (4, 10, 3), (2, 5, 12, 12), (3, 3, 7)]:
         stack = rng.normal(size=shape)[..., ::-1]  # a non-contiguous view too
         for ours, theirs in zip(stacked_svd(stack), np.linalg.svd(stack, full_matrices=False), strict=True):
             np.testing.assert_array_equal(ours, theirs)
         np.testing.assert_array_equal(stacked_singular_values(stack), np.linalg.svd(stack, compute_uv=False))
+    grouped, steps = rng.normal(size=(3, 5, 4, 3)), rng.normal(size=(3, 10, 3))[:, ::2]
+    np.testing.assert_array_equal(einsum("bprc,bkc->bpkr", grouped, steps), np.einsum("bprc,bkc->bpkr", grouped, steps))
     square, rhs = rng.normal(size=(2, 5, 12, 12)), rng.normal(size=(2, 5, 12, 1))
     np.testing.assert_array_equal(stacked_solve(square, rhs), np.linalg.solve(square, rhs))
     singular = square.copy()

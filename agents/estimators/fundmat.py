@@ -10,7 +10,7 @@ from agents.batch import check_env_count, per_env_value
 from agents.estimators.last_moves import LastMovesEstimator
 from agents.estimators.robust import DEFAULT_THRESHOLD, irls_solve, loss_cost, loss_weights
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
-from agents.linalg import DEFAULT_RCOND, all_finite, stacked_solve
+from agents.linalg import DEFAULT_RCOND, all_finite, einsum, stacked_solve
 from vs_gym.validation import check_choice, check_integer, check_number
 
 #: Valid values of ``epipolar_residual``.
@@ -350,15 +350,15 @@ class EpipolarProblem:
 
         The LM needs the gradients of an iterate only to step from it, so not those of its last.
         """
-        products = np.einsum("bprc,bkc->bpkr", grouped, self.joint_steps)  # (B, P, K, 4): G dq of each move
+        products = einsum("bprc,bkc->bpkr", grouped, self.joint_steps)  # (B, P, K, 4): G dq of each move
         linear = self._feature_steps_by_point - products
         if self._shared_moves:
             predicted = products
         else:
-            predicted = np.einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
+            predicted = einsum("bprc,bec->bper", grouped, self.epipolar_joint_steps)  # (B, P, E, 4)
         a, b = predicted[..., :2], predicted[..., 2:]
         de_db = self._by_f(a, self._block_t) + self._line2_by_point  # F22 a + line2
-        epipolar = np.einsum("bper,bper->bpe", b, de_db) + np.einsum("bper,bper->bpe", self._line1_by_point, a)
+        epipolar = einsum("bper,bper->bpe", b, de_db) + einsum("bper,bper->bpe", self._line1_by_point, a)
         return linear, self.scale * epipolar, (predicted, de_db)
 
     def _gradient(self, parts) -> np.ndarray:
@@ -403,7 +403,7 @@ class EpipolarProblem:
         grouped = self.jacobian_by_point(initial)
         envs, points = grouped.shape[:2]
         # The linear residuals' Gauss-Newton matrix is I_4 (x) dQ^T dQ for every point.
-        linear_normal = np.einsum("rs,bij->brisj", np.eye(4), self.linear_normal).reshape(envs, 1, size, size)
+        linear_normal = einsum("rs,bij->brisj", np.eye(4), self.linear_normal).reshape(envs, 1, size, size)
         linear, epipolar, parts = self._residuals(grouped)
         cost = self._cost(linear, epipolar, robust)
         damping = np.full((envs, points), float(damping))
@@ -420,11 +420,11 @@ class EpipolarProblem:
             if robust is None:
                 normal = rows.swapaxes(2, 3) @ rows
                 normal += linear_normal
-                descent = np.einsum("bpkr,bkc->bprc", linear, problem.joint_steps).reshape(envs, points, size)
-                descent -= np.einsum("bpei,bpe->bpi", rows, epipolar)
+                descent = einsum("bpkr,bkc->bprc", linear, problem.joint_steps).reshape(envs, points, size)
+                descent -= einsum("bpei,bpe->bpi", rows, epipolar)
             else:
                 normal, descent = problem._weighted_normal(linear, epipolar, rows, robust)
-            diagonal = np.einsum("...ii->...i", normal)  # a view: Marquardt's damping is added in place
+            diagonal = einsum("...ii->...i", normal)  # a view: Marquardt's damping is added in place
             diagonal += damping[..., None] * np.maximum(diagonal, 1e-12)
             step = stacked_solve(normal, descent[..., None])[..., 0]
             trial = grouped + step.reshape(envs, points, 4, n)
@@ -507,18 +507,18 @@ class EpipolarProblem:
         envs, points = linear.shape[:2]
         linear_weights = loss_weights(linear, loss, threshold)  # (B, P, K, 4)
         epipolar_weights = loss_weights(epipolar / self.weight, loss, threshold)  # (B, P, E)
-        blocks = np.einsum("bpkr,bki,bkj->bprij", linear_weights, self.joint_steps, self.joint_steps)
+        blocks = einsum("bpkr,bki,bkj->bprij", linear_weights, self.joint_steps, self.joint_steps)
         normal = np.swapaxes(rows, 2, 3) @ (epipolar_weights[..., None] * rows)
         for row in range(4):
             normal[..., row * n : (row + 1) * n, row * n : (row + 1) * n] += blocks[:, :, row]
-        descent = np.einsum("bpkr,bkc->bprc", linear_weights * linear, self.joint_steps).reshape(envs, points, 4 * n)
-        descent = descent - np.einsum("bpei,bpe->bpi", rows, epipolar_weights * epipolar)
+        descent = einsum("bpkr,bkc->bprc", linear_weights * linear, self.joint_steps).reshape(envs, points, 4 * n)
+        descent = descent - einsum("bpei,bpe->bpi", rows, epipolar_weights * epipolar)
         return normal, descent
 
     def _cost(self, linear: np.ndarray, epipolar: np.ndarray, robust=None) -> np.ndarray:
         """Half the sum of squared residuals per env and point, from (B, P, K, 4) and (B, P, E); or the robust cost."""
         if robust is None:
-            return 0.5 * (np.einsum("bpkr,bpkr->bp", linear, linear) + np.einsum("bpe,bpe->bp", epipolar, epipolar))
+            return 0.5 * (einsum("bpkr,bpkr->bp", linear, linear) + einsum("bpe,bpe->bp", epipolar, epipolar))
         loss, threshold = robust
         return loss_cost(linear, loss, threshold, axes=(2, 3)) + self.weight**2 * loss_cost(
             epipolar / self.weight, loss, threshold, axes=2

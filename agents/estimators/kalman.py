@@ -6,7 +6,7 @@ import numpy as np
 
 from agents.batch import check_env_count, env_rows, per_env_value
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
-from agents.linalg import all_finite
+from agents.linalg import all_finite, einsum
 from vs_gym.validation import check_number
 
 #: Default feature noise sigma (px): the paper's bound on the centroid detection error.
@@ -222,15 +222,15 @@ class KalmanEstimator(JacobianEstimator):
         """The rows layout's update: ``m`` scalar-innovation filters per env (class docstring)."""
         jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
         joint_step = move.joint_step
-        moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
+        moved = einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
         if not moved.any():
             return
         count, m, n = jacobian.shape
         measurement = self._row_variance(envs)
         predicted = covariance + float(self.process_noise) * np.eye(n)  # (k, m, n, n)
-        spread = np.einsum("erij,ej->eri", predicted, joint_step)  # P_i- dq, (k, m, n)
-        prior_variance = np.einsum("eri,ei->er", spread, joint_step)  # dq^T P_i- dq, (k, m)
-        innovation = move.feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
+        spread = einsum("erij,ej->eri", predicted, joint_step)  # P_i- dq, (k, m, n)
+        prior_variance = einsum("eri,ei->er", spread, joint_step)  # dq^T P_i- dq, (k, m)
+        innovation = move.feature_step - einsum("erc,ec->er", jacobian, joint_step)
         weights, weighted_state = self._row_weights(innovation, prior_variance, envs)
         noise = measurement if weights is None else measurement / weights
         gain = spread / (prior_variance + noise)[..., None]  # (k, m, n)
@@ -242,18 +242,18 @@ class KalmanEstimator(JacobianEstimator):
         """The full layout's update: (mn x mn) covariance, (m x m) innovation system."""
         jacobian, state, covariance = self.rows("J", envs), self.rows("x", envs), self.rows("P", envs)
         joint_step = move.joint_step
-        moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
+        moved = einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
         if not moved.any():
             return
         count, m, n = jacobian.shape
         predicted = covariance + self.R_eta
-        c_p = np.einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, m * n))  # C P-, (k, m, mn)
-        innovation_covariance = np.einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step) + env_rows(
+        c_p = einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, m * n))  # C P-, (k, m, mn)
+        innovation_covariance = einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step) + env_rows(
             self.R_upsilon, envs, 2
         )
         gain = np.swapaxes(np.linalg.solve(innovation_covariance, c_p), 1, 2)  # P- C^T S^-1, using P- = P-^T
-        innovation = move.feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
-        new_state = state + np.einsum("eij,ej->ei", gain, innovation)
+        innovation = move.feature_step - einsum("erc,ec->er", jacobian, joint_step)
+        new_state = state + einsum("eij,ej->ei", gain, innovation)
         self._commit(envs, moved, new_state, predicted - gain @ c_p, gain)
 
     def _commit(self, envs, updated, state, covariance, gain, extra=None) -> None:

@@ -16,6 +16,7 @@ from agents.estimators.kalman import (
     DEFAULT_PROCESS_NOISE,
     KalmanEstimator,
 )
+from agents.linalg import einsum
 from vs_gym.validation import check_integer, check_number
 
 #: Default kernel width sigma (dimensionless: in standard deviations of the whitened residuals).
@@ -153,7 +154,7 @@ class MCKFEstimator(KalmanEstimator):
         jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
         joint_step = move.joint_step
         count, m, n = jacobian.shape
-        moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
+        moved = einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
         predicted = covariance + float(self.process_noise) * np.eye(n)  # (k, m, n, n)
         # A tiny move, or a predicted covariance that is not positive definite, leaves the env as it was.
         factorable = moved & np.isfinite(predicted).all(axis=(1, 2, 3))
@@ -165,12 +166,12 @@ class MCKFEstimator(KalmanEstimator):
         measurement = self._row_variance(envs)
         root = np.sqrt(measurement)  # B_r = sqrt(r) I
         feature_step = move.feature_step
-        innovation = feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
+        innovation = feature_step - einsum("erc,ec->er", jacobian, joint_step)
         factorable &= np.isfinite(innovation).all(axis=1)  # a corrupted measurement: the env is left as it was
         innovation = np.where(factorable[:, None], innovation, 0.0)
         # P~_i dq = B_i W_i^-1 B_i^T dq and dq^T P~_i dq = sum_j (B_i^T dq)_j^2 / w_ij: with
         # u_i = B_i^T dq, fixed over the iterations, P~_i is never formed.
-        projected = np.einsum("erji,ej->eri", state_factor, joint_step)  # u_i, (k, m, n)
+        projected = einsum("erji,ej->eri", state_factor, joint_step)  # u_i, (k, m, n)
         state_weights = np.ones((count, m, n))
         estimate = jacobian
         running = factorable.copy()  # envs whose fixed point has not converged yet
@@ -184,11 +185,11 @@ class MCKFEstimator(KalmanEstimator):
                 new_state_weights = state_weights
             else:
                 new_state_weights = self._kernel(_forward_substitution(state_factor, jacobian - estimate))
-                measurement_residual = (feature_step - np.einsum("erc,ec->er", estimate, joint_step)) / root
+                measurement_residual = (feature_step - einsum("erc,ec->er", estimate, joint_step)) / root
             new_measurement_weights = self._kernel(measurement_residual)
             weighted = projected / new_state_weights
-            spread = np.einsum("erij,erj->eri", state_factor, weighted)  # P~_i dq, (k, m, n)
-            prior_variance = np.einsum("eri,eri->er", projected, weighted)  # dq^T P~_i dq
+            spread = einsum("erij,erj->eri", state_factor, weighted)  # P~_i dq, (k, m, n)
+            prior_variance = einsum("eri,eri->er", projected, weighted)  # dq^T P~_i dq
             new_gain = spread / (prior_variance + measurement / new_measurement_weights)[..., None]
             new_estimate = jacobian + new_gain * innovation[..., None]
             change = _norms(new_estimate - estimate)
@@ -207,8 +208,8 @@ class MCKFEstimator(KalmanEstimator):
                 break
         # Joseph form with the nominal r, per row (s_i = P_i- dq):
         # P_i- - K_i s_i^T - s_i K_i^T + (dq^T s_i + r) K_i K_i^T.
-        spread = np.einsum("erij,ej->eri", predicted, joint_step)
-        nominal = np.einsum("eri,ei->er", spread, joint_step) + measurement
+        spread = einsum("erij,ej->eri", predicted, joint_step)
+        nominal = einsum("eri,ei->er", spread, joint_step) + measurement
         gain_spread = gain[..., :, None] * spread[..., None, :]
         new_covariance = (
             predicted
@@ -232,7 +233,7 @@ class MCKFEstimator(KalmanEstimator):
         joint_step = move.joint_step
         count, m, n = jacobian.shape
         size = m * n
-        moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
+        moved = einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
         predicted = covariance + self.R_eta
         # A tiny move, or a predicted covariance that is not positive definite, leaves the env as it was.
         factorable = moved & np.isfinite(predicted).all(axis=(1, 2))
@@ -246,7 +247,7 @@ class MCKFEstimator(KalmanEstimator):
         whitener = env_rows(self._measurement_whitener, envs, 2)
         per_env = whitener.ndim == 3
         feature_step = move.feature_step
-        innovation = feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
+        innovation = feature_step - einsum("erc,ec->er", jacobian, joint_step)
         factorable &= np.isfinite(innovation).all(axis=1)  # a corrupted measurement: the env is left as it was
         innovation = np.where(factorable[:, None], innovation, 0.0)
         whitened_innovation = _whiten(innovation, whitener, per_env)
@@ -264,17 +265,17 @@ class MCKFEstimator(KalmanEstimator):
             else:
                 state_residual = np.linalg.solve(state_factor, (prior - estimate)[:, :, None])[:, :, 0]
                 new_state_weights = self._kernel(state_residual)
-                residual = feature_step - np.einsum("erc,ec->er", estimate.reshape(count, m, n), joint_step)
+                residual = feature_step - einsum("erc,ec->er", estimate.reshape(count, m, n), joint_step)
                 measurement_residual = _whiten(residual, whitener, per_env)
             new_measurement_weights = self._kernel(measurement_residual)
             inflated_state = (state_factor / new_state_weights[:, None, :]) @ np.swapaxes(state_factor, 1, 2)
             inflated_measurement = (measurement_factor / new_measurement_weights[:, None, :]) @ np.swapaxes(
                 measurement_factor, -1, -2
             )
-            c_p = np.einsum("ec,eacb->eab", joint_step, inflated_state.reshape(count, m, n, size))  # C P~
-            innovation_covariance = np.einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step)
+            c_p = einsum("ec,eacb->eab", joint_step, inflated_state.reshape(count, m, n, size))  # C P~
+            innovation_covariance = einsum("eabc,ec->eab", c_p.reshape(count, m, m, n), joint_step)
             new_gain = np.swapaxes(np.linalg.solve(innovation_covariance + inflated_measurement, c_p), 1, 2)
-            new_estimate = prior + np.einsum("eij,ej->ei", new_gain, innovation)
+            new_estimate = prior + einsum("eij,ej->ei", new_gain, innovation)
             change = np.linalg.norm(new_estimate - estimate, axis=1)
             # Only the envs still iterating take the new iterate: each env stops at its own fixed point.
             estimate = np.where(running[:, None], new_estimate, estimate)
@@ -287,9 +288,9 @@ class MCKFEstimator(KalmanEstimator):
                 break
         # Joseph form with the nominal R_upsilon (Chen et al., eq. 31), expanded so that C is
         # never formed: P- - K C P- - (K C P-)^T + K (C P- C^T + R_upsilon) K^T.
-        c_predicted = np.einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, size))  # C P-
+        c_predicted = einsum("ec,eacb->eab", joint_step, predicted.reshape(count, m, n, size))  # C P-
         gain_c_p = gain @ c_predicted
-        nominal = np.einsum("eabc,ec->eab", c_predicted.reshape(count, m, m, n), joint_step) + env_rows(
+        nominal = einsum("eabc,ec->eab", c_predicted.reshape(count, m, m, n), joint_step) + env_rows(
             self.R_upsilon, envs, 2
         )
         new_covariance = predicted - gain_c_p - np.swapaxes(gain_c_p, 1, 2) + gain @ nominal @ np.swapaxes(gain, 1, 2)
@@ -314,7 +315,7 @@ def _forward_substitution(lower: np.ndarray, right: np.ndarray) -> np.ndarray:
     """
     solution = np.empty_like(right)
     for index in range(right.shape[-1]):
-        known = np.einsum("...j,...j->...", lower[..., index, :index], solution[..., :index])
+        known = einsum("...j,...j->...", lower[..., index, :index], solution[..., :index])
         solution[..., index] = (right[..., index] - known) / lower[..., index, index]
     return solution
 

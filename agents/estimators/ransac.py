@@ -14,7 +14,7 @@ from agents.batch import as_rows
 from agents.estimators.last_moves import LastMovesEstimator
 from agents.estimators.robust import weighted_rows_solve
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
-from agents.linalg import DEFAULT_RCOND, batched_safe_solve
+from agents.linalg import DEFAULT_RCOND, batched_safe_solve, einsum
 from vs_gym.validation import check_integer, check_number
 
 #: Default inlier threshold (px) on one coordinate of a move's residual ``ds - J dq``: about
@@ -50,7 +50,7 @@ def minimal_fits(joint_steps, feature_steps, rcond, prior) -> np.ndarray:
         return flat.reshape((envs, sets) + flat.shape[1:])
     a, b, c = joint_steps[..., 0, :], joint_steps[..., 1, :], joint_steps[..., 2, :]
     adjugate = np.stack([np.cross(b, c), np.cross(c, a), np.cross(a, b)], axis=-1)  # columns
-    determinant = np.einsum("gti,gti->gt", a, adjugate[..., 0])
+    determinant = einsum("gti,gti->gt", a, adjugate[..., 0])
     lengths = np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) * np.linalg.norm(c, axis=-1)
     degenerate = ~(np.abs(determinant) > MIN_VOLUME_RATIO * lengths)
     determinant = np.where(degenerate, 1.0, determinant)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
-from agents.linalg import all_finite
+from agents.linalg import all_finite, einsum
 from vs_gym.validation import check_number
 
 #: Default bound on the eigenvalues of P ((mm or deg)^-2): see :class:`RLSEstimator`.
@@ -78,13 +78,13 @@ class RLSEstimator(JacobianEstimator):
         """Apply eqs. 4-5 for ``move`` in each env of ``envs`` (skipped where the move is tiny)."""
         jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
         joint_step = move.joint_step
-        moved = np.einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
+        moved = einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
         every = moved.all()
         if not every:
             joint_step = np.where(moved[:, None], joint_step, 0.0)  # a zero step changes neither J nor P
-        gain = np.einsum("eij,ej->ei", covariance, joint_step)
-        denominator = self.forgetting_factor + np.einsum("ei,ei->e", joint_step, gain)
-        residual = move.feature_step - np.einsum("erc,ec->er", jacobian, joint_step)
+        gain = einsum("eij,ej->ei", covariance, joint_step)
+        denominator = self.forgetting_factor + einsum("ei,ei->e", joint_step, gain)
+        residual = move.feature_step - einsum("erc,ec->er", jacobian, joint_step)
         gain = gain / denominator[:, None]
         new_jacobian = jacobian + residual[:, :, None] * gain[:, None, :]
         new_covariance = (

@@ -13,7 +13,7 @@ import numpy as np
 
 from agents.estimators.last_moves import LastMovesEstimator
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
-from agents.linalg import DEFAULT_RCOND, batched_safe_solve
+from agents.linalg import DEFAULT_RCOND, batched_safe_solve, einsum
 from vs_gym.validation import check_choice, check_integer, check_number
 
 #: The robust losses (``rho`` of ``z = (r / threshold)^2``, as in scipy's least_squares).
@@ -76,14 +76,14 @@ def weighted_rows_solve(joint_steps, feature_steps, weights, rcond, prior) -> np
     K x 3 systems, and the rounding lost by squaring (about ``1 / rcond`` times machine
     precision in the kept directions) is far below the noise.
     """
-    residual = feature_steps - np.einsum("ekc,erc->ekr", joint_steps, prior)  # (k, K, m)
-    normal = np.einsum("ekr,eki,ekj->erij", weights, joint_steps, joint_steps)  # (k, m, n, n)
-    moment = np.einsum("ekr,eki->eri", weights * residual, joint_steps)  # (k, m, n)
+    residual = feature_steps - einsum("ekc,erc->ekr", joint_steps, prior)  # (k, K, m)
+    normal = einsum("ekr,eki,ekj->erij", weights, joint_steps, joint_steps)  # (k, m, n, n)
+    moment = einsum("ekr,eki->eri", weights * residual, joint_steps)  # (k, m, n)
     eigenvalues, vectors = np.linalg.eigh(normal)
     keep = eigenvalues > rcond**2 * eigenvalues[..., -1:]
     inverse = np.divide(1.0, eigenvalues, out=np.zeros_like(eigenvalues), where=keep)
-    projected = np.einsum("erij,eri->erj", vectors, moment)  # V^T h
-    return prior + np.einsum("erij,erj->eri", vectors, inverse * projected)
+    projected = einsum("erij,eri->erj", vectors, moment)  # V^T h
+    return prior + einsum("erij,erj->eri", vectors, inverse * projected)
 
 
 def irls_solve(
@@ -122,7 +122,7 @@ def irls_solve(
             )
         return jacobian
     for _ in range(max_iterations):
-        residuals = feature_steps - np.einsum("ekc,erc->ekr", joint_steps, jacobian)  # (k, K, m)
+        residuals = feature_steps - einsum("ekc,erc->ekr", joint_steps, jacobian)  # (k, K, m)
         weights = loss_weights(residuals, loss, threshold)
         updated = weighted_rows_solve(joint_steps, feature_steps, weights, rcond, prior)
         change = np.abs(updated - jacobian).max(axis=(1, 2))
