@@ -100,21 +100,33 @@ class Measurement:
         return np.clip(features, self.rig.image_lower, self.rig.image_upper)
 
     def draw(self, detection_rng: np.random.Generator, noise_rng: np.random.Generator, n: int) -> MeasurementDraws:
-        """The randomness of the next ``n`` measurements, from the episode's two streams."""
+        """The randomness of the next ``n`` measurements, from the episode's two streams.
+
+        A model that adds nothing (:attr:`vs_gym.noise.NoiseModel.adds_nothing`, e.g. Gaussian
+        of std 0) is not drawn: its stream is its own, so nothing else moves, and a measurement
+        plus its zeros (of either sign, drawn) is that measurement, to the bit.
+        """
         m = self.rig.n_features
-        added_noise = self.noise_model.sample(noise_rng, (n, m))
+        silent = self.noise_model.adds_nothing
+        added_noise = np.zeros((n, m)) if silent else self.noise_model.sample(noise_rng, (n, m))
         if not self.sensor.additive:
             return MeasurementDraws(added_noise, sensor_draws=self.sensor.draw(detection_rng, n))
         pixel_errors = np.empty((n, 2 * m))
-        pixel_errors[:, :m] = self.sensor.draw(detection_rng, n)
-        np.add(pixel_errors[:, :m], added_noise, out=pixel_errors[:, m:])
-        largest = np.abs(pixel_errors[:, m:])
-        if largest.max() < self.visibility_margin:
+        detection = self.sensor.draw(detection_rng, n)
+        pixel_errors[:, :m] = detection
+        if silent:
+            pixel_errors[:, m:] = detection
+        else:
+            np.add(detection, added_noise, out=pixel_errors[:, m:])
+        measured = pixel_errors[:, m:]
+        margin = self.visibility_margin
+        # max |x| < margin by two reductions (no |x| array); False for NaN, as |x|'s maximum.
+        if measured.max() < margin and -measured.min() < margin:
             # The usual case (noise well below the margin): every row is, without a per-row reduction.
             surely_visible = np.ones(n, dtype=bool)
             surely_list = [True] * n
         else:
-            surely_visible = largest.max(axis=1) < self.visibility_margin
+            surely_visible = np.abs(measured).max(axis=1) < margin
             surely_list = surely_visible.tolist()
         return MeasurementDraws(added_noise, pixel_errors, surely_visible, surely_visible_list=surely_list)
 
@@ -124,7 +136,8 @@ class Measurement:
         visible. The single env's fast path; fresh arrays."""
         if draws.sensor_draws is None:
             # Both measurements in one sum (fresh arrays, in one buffer that nothing else holds).
-            both, m = self.rig.features_twice_at(*q) + draws.pixel_errors[row], self._m
+            both, m = self.rig.features_twice_at(*q), self._m
+            both += draws.pixel_errors[row]
             detected, features = both[:m], both[m:]
             return detected, features, draws.surely_visible_list[row] or self.rig.features_visible(features)
         detected = self.sensor.measure_drawn(np.array([q]), draws.sensor_draws[row : row + 1])[0]

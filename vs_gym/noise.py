@@ -81,6 +81,11 @@ class NoiseModel:
         return self.coordinate_std
 
     @property
+    def adds_nothing(self) -> bool:
+        """Whether every sample is zero, so that a stream of its own need not be drawn (False unless known)."""
+        return False
+
+    @property
     def spec(self) -> str:
         """Canonical spec text: the name and its options, in the constructor's order (numbers as ``%.12g``).
 
@@ -129,6 +134,10 @@ class GaussianNoise(NoiseModel):
     @property
     def spec(self) -> str:
         return f"{self.std:g}"
+
+    @property
+    def adds_nothing(self) -> bool:
+        return self.std == 0
 
     def sample(self, rng, shape):
         """Draw ``N(0, std^2)`` noise of the given shape (px).

@@ -325,10 +325,10 @@ class StereoServoEnv(gym.Env):
             self._path.append(self._features)
         pair, m = self._desired_pair[0].copy(), self.rig.n_features
         desired, desired_detected = pair[:m], pair[m:]
-        feature_error = self._feature_error(desired, self._features)
+        error = feature_error(desired, self._features, self._inverse_dot_count)
         q0, q1, q2 = self._q
-        joints, info = self._info(q0, q1, q2, 0.0, 0.0, 0.0, False, False, feature_error, detected, desired_detected, 0)
-        self.task.status(0, feature_error, info)
+        joints, info = self._info(q0, q1, q2, 0.0, 0.0, 0.0, False, False, error, detected, desired_detected, 0)
+        self.task.status(0, error, info)
         observation = {"features": self._features.copy(), "joints": joints, "desired": desired}
         return observation, info
 
@@ -363,9 +363,15 @@ class StereoServoEnv(gym.Env):
         q1 = b1[0] if t1 < b1[0] else (b1[1] if t1 > b1[1] else t1)
         q2 = b2[0] if t2 < b2[0] else (b2[1] if t2 > b2[1] else t2)
         at_joint_limit = q0 != t0 or q1 != t1 or q2 != t2
-        self._q = (q0, q1, q2)
+        self._q = q = (q0, q1, q2)
         self._step_index = step_index = self._step_index + 1
-        detected, features, visible = self._measure_next()
+        row = self._draw_row
+        if row < self._draw_count:
+            # _measure_next's usual case, inline (a call less on the hot path).
+            self._draw_row = row + 1
+            detected, features, visible = self.measurement.measure_at(q, self._draws, row)
+        else:
+            detected, features, visible = self._measure_next()
         if not visible:
             # A detector only reports centroids inside the image.
             detected, features = self._clip(detected), self._clip(features)
@@ -378,7 +384,7 @@ class StereoServoEnv(gym.Env):
         # Fresh arrays in every observation and info (users keep them): both in one copy.
         pair, m = self._desired_pair[row].copy(), self._n_features
         desired, desired_detected = pair[:m], pair[m:]
-        feature_error = self._feature_error(desired, features)
+        error = feature_error(desired, features, self._inverse_dot_count)
         joints, info = self._info(
             q0,
             q1,
@@ -388,17 +394,17 @@ class StereoServoEnv(gym.Env):
             q2 - p2,
             step_clipped,
             at_joint_limit,
-            feature_error,
+            error,
             detected,
             desired_detected,
             row,
         )
-        terminated = self.task.status(step_index, feature_error, info)
+        terminated = self.task.status(step_index, error, info)
         if not visible:
             terminated = True
             info["termination_reason"] = "a dot left the image of a camera"
         observation = {"features": features, "joints": joints, "desired": desired}
-        return observation, -feature_error, terminated, False, info
+        return observation, -error, terminated, False, info
 
     def render(self):
         """Both camera views side by side: current dots, desired dots and the recent path.
@@ -457,10 +463,6 @@ class StereoServoEnv(gym.Env):
             self._draw_count, row = len(self._draws), 0
         self._draw_row = row + 1
         return self.measurement.measure_at(self._q, self._draws, row)
-
-    def _feature_error(self, desired: np.ndarray, features: np.ndarray) -> float:
-        """Mean distance between desired and measured centroids, over dots and cameras (px)."""
-        return feature_error(desired, features, self._inverse_dot_count)
 
     def _info(
         self, q0, q1, q2, m0, m1, m2, step_clipped, at_joint_limit, feature_error, detected, desired_detected, row
