@@ -1,16 +1,19 @@
-"""Steps per second of the native vector env beside Gymnasium's CartPoleVectorEnv and the ``sync`` mode, in one run.
+"""Steps per second of the native vector env beside CartPoleVectorEnv, the ``sync`` mode and the single env.
 
 Every vector env steps with actions sampled ahead (one batch per step) and autoresets itself;
 a "step" below is one env's step (a vector step of N envs counts N). Each measurement is
 repeated in interleaved rounds and the best round kept (the most stable statistic on a shared
-machine); ratios are against CartPoleVectorEnv at the same env count in the same run. The
-tracking env is the default one (5 points, projected features, no added noise) unless the row
-says otherwise. Each run is timed by the wall clock (the headline figures) and by the process's
-CPU time (``time.process_time``), which leaves out the time the process waits for a core, so
-that the CPU ratio stays meaningful when other jobs load the machine (the load average is
-printed).
+machine); ratios are against the row named in the ratio column, in the same run: at the large
+counts CartPoleVectorEnv at the same env count, at the small ones (``vs-gym compare``'s batches:
+two envs with the noise models "0" and "0.5", an episode of 1500 steps) the single env
+(``gym.make``, wrappers included) stepped once per env of the batch at every step. The tracking
+env is the default one (5 points, projected features, no added noise) unless the row says
+otherwise. Each run is timed by the wall clock (the headline figures) and by the process's CPU
+time (``time.process_time``), which leaves out the time the process waits for a core, so that
+the CPU ratio stays meaningful when other jobs load the machine (the load average is printed).
 
-Run: ``PYTHONPATH=. python benchmarks/vector_speed.py`` (``--quick`` for a short run).
+Run: ``PYTHONPATH=. python benchmarks/vector_speed.py`` (``--quick`` for a short run;
+``--counts`` and ``--small-counts`` choose the env counts).
 """
 
 from __future__ import annotations
@@ -20,11 +23,12 @@ import os
 import time
 
 import gymnasium as gym
-import numpy as np
 
 import vs_gym  # noqa: F401  (registers the environments)
 
 TRACKING = "vs_gym/StereoTracking-v0"
+#: The vector steps of a small-count row: about one tracking episode, as ``vs-gym compare`` runs.
+SMALL_STEPS = 1500
 
 
 def steps_per_second(make, n_envs: int, vector_steps: int, seed: int = 0) -> tuple[float, float]:
@@ -41,42 +45,89 @@ def steps_per_second(make, n_envs: int, vector_steps: int, seed: int = 0) -> tup
     return n_envs * vector_steps / elapsed, n_envs * vector_steps / elapsed_cpu
 
 
-def cases(counts, scale):
-    """(name, n_envs, make, vector steps) of every measurement."""
+class SingleEnvs:
+    """Single envs (``gym.make``, wrappers included), env ``i`` with the noise model ``noise_models[i]``, stepped
+    one after the other: what a vector env of them costs without batching (the small counts' reference)."""
+
+    def __init__(self, noise_models: list[str]):
+        self.envs = [gym.make(TRACKING, noise_model=spec) for spec in noise_models]
+        self.action_space = gym.vector.utils.batch_space(self.envs[0].action_space, len(self.envs))
+
+    def reset(self, seed: int):
+        for index, env in enumerate(self.envs):
+            env.reset(seed=seed + index)
+
+    def step(self, actions):
+        for env, action in zip(self.envs, actions, strict=True):
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+
+    def close(self):
+        for env in self.envs:
+            env.close()
+
+
+def compare_noise_models(n: int) -> list[str]:
+    """``vs-gym compare``'s two noise levels, ``"0"`` and ``"0.5"``, alternating over ``n`` envs."""
+    return [("0", "0.5")[index % 2] for index in range(n)]
+
+
+def cases(counts, small_counts, scale):
+    """(name, n_envs, make, vector steps, name of the reference row) of every measurement."""
     rows = []
+    for n in small_counts:
+        single = f"single env stepped {n} times per step, noise 0 and 0.5 px"
+        rows += [
+            (single, n, lambda k: SingleEnvs(compare_noise_models(k)), SMALL_STEPS, single),
+            (
+                f"StereoTracking native x{n}, noise 0 and 0.5 px",
+                n,
+                lambda k: gym.make_vec(TRACKING, num_envs=k, noise_model=compare_noise_models(k)),
+                SMALL_STEPS,
+                single,
+            ),
+        ]
     for n in counts:
         steps = max(20, int(scale * 2_000_000 / n / 10))
+        cartpole = f"CartPoleVectorEnv x{n}"
         rows += [
-            (f"CartPoleVectorEnv x{n}", n, lambda k: gym.make_vec("CartPole-v1", num_envs=k), steps * 4),
-            (f"StereoTracking native x{n}", n, lambda k: gym.make_vec(TRACKING, num_envs=k), steps),
+            (cartpole, n, lambda k: gym.make_vec("CartPole-v1", num_envs=k), steps * 4, cartpole),
+            (f"StereoTracking native x{n}", n, lambda k: gym.make_vec(TRACKING, num_envs=k), steps, cartpole),
             (
                 f"StereoTracking native x{n}, noise 0.5 px",
                 n,
                 lambda k: gym.make_vec(TRACKING, num_envs=k, noise_std=0.5),
                 steps,
+                cartpole,
             ),
             (
                 f"StereoTracking sync x{n}",
                 n,
                 lambda k: gym.make_vec(TRACKING, num_envs=k, vectorization_mode="sync"),
                 max(4, steps // 20),
+                cartpole,
             ),
         ]
     for n in (4, 16):
+        steps = max(4, int(scale * 400 / n))
+        sync = f"StereoTracking rendered sync x{n}"
         rows.append(
             (
                 f"StereoTracking rendered native x{n}",
                 n,
                 lambda k: gym.make_vec(TRACKING, num_envs=k, feature_mode="rendered"),
-                max(4, int(scale * 400 / n)),
+                steps,
+                sync,
             )
         )
         rows.append(
             (
-                f"StereoTracking rendered sync x{n}",
+                sync,
                 n,
                 lambda k: gym.make_vec(TRACKING, num_envs=k, feature_mode="rendered", vectorization_mode="sync"),
-                max(4, int(scale * 400 / n)),
+                steps,
+                sync,
             )
         )
     return rows
@@ -86,26 +137,26 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="short run (less stable numbers)")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the best is kept")
-    parser.add_argument("--counts", default="64,256,1024", help="env counts, comma-separated")
+    parser.add_argument("--counts", default="64,256,1024", help="env counts against CartPoleVectorEnv, comma-separated")
+    parser.add_argument("--small-counts", default="2,8", help="env counts against the single env, comma-separated")
     arguments = parser.parse_args()
-    counts = [int(value) for value in arguments.counts.split(",")]
-    rows = cases(counts, 0.2 if arguments.quick else 1.0)
+    counts = [int(value) for value in arguments.counts.split(",") if value]
+    small_counts = [int(value) for value in arguments.small_counts.split(",") if value]
+    rows = cases(counts, small_counts, 0.2 if arguments.quick else 1.0)
     best = {name: 0.0 for name, *_ in rows}
     best_cpu = dict(best)
     for _ in range(arguments.rounds):
-        for name, n, make, steps in rows:
+        for name, n, make, steps, _ in rows:
             rate, cpu_rate = steps_per_second(make, n, steps)
             best[name], best_cpu[name] = max(best[name], rate), max(best_cpu[name], cpu_rate)
     print(f"load average (1, 5, 15 min): {', '.join(f'{value:.2f}' for value in os.getloadavg())}")
-    print(f"{'vector env':<46} {'env steps/s':>12} {'x CartPoleVectorEnv':>20} {'CPU steps/s':>12} {'x (CPU)':>8}")
-    for name, n, *_ in rows:
-        cartpole, cartpole_cpu = (
-            best.get(f"CartPoleVectorEnv x{n}", np.nan),
-            best_cpu.get(f"CartPoleVectorEnv x{n}", np.nan),
+    print(f"{'env':<58} {'env steps/s':>12} {'us/vector step':>15} {'ratio':>7} {'CPU ratio':>10}  ratio against")
+    for name, n, _, _, reference in rows:
+        rate, cpu_rate = best[name], best_cpu[name]
+        print(
+            f"{name:<58} {rate:>12.0f} {1e6 * n / rate:>15.1f} {rate / best[reference]:>7.3f} "
+            f"{cpu_rate / best_cpu[reference]:>10.3f}  {reference}"
         )
-        ratio = best[name] / cartpole if cartpole == cartpole else np.nan
-        cpu_ratio = best_cpu[name] / cartpole_cpu if cartpole_cpu == cartpole_cpu else np.nan
-        print(f"{name:<46} {best[name]:>12.0f} {ratio:>20.3f} {best_cpu[name]:>12.0f} {cpu_ratio:>8.3f}")
 
 
 if __name__ == "__main__":

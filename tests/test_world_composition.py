@@ -10,7 +10,7 @@ import vs_gym
 from vs_gym.envs.stereo_servo_env import StereoServoEnv
 from vs_gym.imaging import FeatureSensor, ProjectedSensor, available_sensors, make_sensor, register_sensor
 from vs_gym.rig import StereoRig
-from vs_gym.stage import DEG, Stage
+from vs_gym.stage import DEG, FEW_POSES, Stage
 from vs_gym.tasks import PositioningTask, Task, TrackingTask, available_tasks, make_task, register_task
 
 TRACKING, POSITIONING = vs_gym.ENV_IDS
@@ -114,6 +114,18 @@ def test_the_default_stage_terms_derivative_matches_finite_differences():
         numeric = (stage.joint_terms(q + offset) - stage.joint_terms(q - offset)) / 2e-6
         np.testing.assert_allclose(stage.joint_terms_derivative(q)[:, joint], numeric, atol=1e-8)
     np.testing.assert_array_equal(stage.joint_terms_at(*q[0].tolist()), stage.joint_terms(q[:1])[0])
+
+
+@pytest.mark.parametrize("stage", [Stage(), LiftStage()], ids=["default", "lift"])
+def test_the_joint_terms_of_few_and_of_many_poses_are_those_of_each_pose(stage):
+    """Up to FEW_POSES rows come from floats, more from numpy's arrays: every row is joint_terms_at's bits."""
+    rng = np.random.default_rng(4)
+    for size in (0, 1, 2, FEW_POSES, FEW_POSES + 1, 300):
+        q = stage.sample_positions(rng, size, margin=-0.3)  # beyond the ranges too
+        terms = stage.joint_terms(q)
+        assert terms.shape == (size, stage.n_terms) and terms.dtype == np.float64
+        expected = np.array([stage.joint_terms_at(*pose) for pose in q.tolist()]).reshape(size, stage.n_terms)
+        np.testing.assert_array_equal(terms.view(np.int64), expected.view(np.int64))
 
 
 @pytest.mark.parametrize(

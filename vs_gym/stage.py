@@ -27,6 +27,8 @@ from vs_gym.validation import check_number
 
 #: Degrees to radians, used by every revolute joint (joint positions are in degrees).
 DEG = math.pi / 180.0
+#: Up to this many poses, :meth:`Stage.joint_terms` computes pose by pose from floats (cheaper than numpy's calls).
+FEW_POSES = 8
 
 
 @dataclass(frozen=True)
@@ -126,8 +128,19 @@ class Stage:
         A stage with other kinematics subclasses :class:`Stage` and overrides :meth:`_terms`,
         :meth:`joint_terms_derivative` and :attr:`plate_basis` (and :attr:`n_terms`): the
         features, the Jacobian, the rendering and the calibration all follow from them.
+
+        Up to :data:`FEW_POSES` rows are computed pose by pose from floats, as
+        :meth:`joint_terms_at` (``math``'s ``cos``/``sin``): numpy's calls on short arrays cost
+        more than the floats' arithmetic. The two give the same bits (numpy's array
+        ``cos``/``sin`` are ``math``'s on the platforms tested; a test checks both paths).
         """
         q = np.asarray(joint_positions, dtype=float).reshape(-1, 3)
+        if len(q) <= FEW_POSES:
+            terms_of = self._terms
+            return np.array(
+                [terms_of(carriage, tilt, roll, math.cos, math.sin, 1.0) for carriage, tilt, roll in q.tolist()],
+                dtype=float,
+            ).reshape(len(q), self.n_terms)
         terms = np.empty((len(q), self.n_terms))
         for index, term in enumerate(self._terms(q[:, 0], q[:, 1], q[:, 2], np.cos, np.sin, 1.0)):
             terms[:, index] = term

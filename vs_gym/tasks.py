@@ -70,6 +70,13 @@ class Task:
         return self.status_many(np.full(len(feature_error), step_index), feature_error)
 
 
+def _filled(n: int, value, dtype) -> np.ndarray:
+    """``np.full(n, value, dtype)``: an empty array's ``fill`` (np.full's Python layer costs several times more)."""
+    array = np.empty(n, dtype=dtype)
+    array.fill(value)
+    return array
+
+
 #: The tracking task's phases as an object array, indexed by "tracking?" (a gather is cheaper than np.where).
 _TRACKING_PHASES = np.array(["warmup", "tracking"], dtype=object)
 
@@ -160,14 +167,12 @@ class TrackingTask(Task):
         info: dict = {}
         terminated = self.status(step_index, 0.0, info)
         n = len(feature_error)
-        phase = np.empty(n, dtype=object)
-        phase.fill(info["phase"])  # (np.full of an object costs several times more)
         entries = {
-            "phase": phase,
-            "trajectory": np.full(n, info["trajectory"]),
-            "reference": np.full(n, info["reference"]),
+            "phase": _filled(n, info["phase"], object),
+            "trajectory": _filled(n, info["trajectory"], int),
+            "reference": _filled(n, info["reference"], int),
         }
-        return np.full(n, terminated), entries
+        return _filled(n, terminated, bool), entries
 
 
 class PositioningTask(Task):

@@ -22,6 +22,19 @@ from vs_gym.validation import check_integer
 
 #: The info entry of an episode that ended because a dot left an image, as the single env's.
 _LEFT_THE_IMAGE = "a dot left the image of a camera"
+#: The entries of every step's info besides the task's, as the single env's.
+_STEP_INFO_KEYS = (
+    "desired_joints",
+    "move",
+    "feature_error",
+    "joint_error",
+    "step_clipped",
+    "at_joint_limit",
+    "features_detected",
+    "desired_detected",
+)
+#: Their "_key" masks' keys.
+_STEP_MASK_KEYS = tuple(f"_{key}" for key in _STEP_INFO_KEYS)
 
 
 class StereoServoVectorEnv(gym.vector.VectorEnv):
@@ -131,6 +144,9 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._added_noise = None if self._additive else np.zeros((self._chunk, n, m))
         self._pixel_errors = np.zeros((self._chunk, 2, n, m)) if self._additive else None
         self._surely_visible = np.zeros((self._chunk, n), dtype=bool)
+        # While the envs draw together (a common draw row): per row, whether every env's
+        # measurement is surely visible, as bools (a step reads one: cheaper than numpy's all()).
+        self._rows_surely_visible: list = []
         self._sensor_draws: list | None = None if self._additive else [None] * n
         self._draw_row = np.full(n, self._chunk, dtype=np.int64)
         # While every env is at the same step and draw row (they started together: the usual
@@ -150,6 +166,9 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._every_env = np.ones(n, dtype=bool)
         self._every_env.flags.writeable = False
         self._projected = np.empty((n, m))  # the noise-free features of a step (work array)
+        # Per env and joint, whether its command was clipped (row 0) and its move stopped at a
+        # joint limit (row 1) (work array): one reduction over the joints gives both info entries.
+        self._joint_flags = np.empty((2, n, 3), dtype=bool)
         #: The last observation returned (for the envs a masked reset leaves alone).
         self._last_observation = {"features": np.zeros((n, m)), "joints": np.zeros((n, 3)), "desired": np.zeros((n, m))}
         self._path: list = []
@@ -251,20 +270,19 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         ValueError
             If ``actions`` does not have shape ``(num_envs, 3)`` or is not finite; no env changes.
         """
-        try:
-            commands = np.asarray(actions, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got {actions!r}") from None
-        if commands.shape != (self.num_envs, 3):
-            raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got shape {commands.shape}")
-        if not np.isfinite(commands).all():
-            raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got non-finite values")
+        commands = _commands(actions, self.num_envs)
+        n = self.num_envs
         any_resetting = self._any_autoreset
         resetting = self._autoreset
         # np.clip's values, through the two ufuncs (np.clip's Python layer costs more than both).
         clipped = np.maximum(commands, -1.0)
         np.minimum(clipped, 1.0, out=clipped)
-        step_clipped = _any_joint(clipped != commands)
+        flags = self._joint_flags
+        np.not_equal(clipped, commands, out=flags[0])
+        # A non-finite command is one that clipping changes (inf to 1, NaN != NaN): the full
+        # test only when some command was clipped, before any state changes.
+        if np.count_nonzero(flags[0]) and not np.isfinite(commands).all():
+            raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got non-finite values")
         if self._delay:
             stepping = ~resetting
             applied = self._pending[:, self._pending_head].copy()
@@ -275,12 +293,17 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         target = clipped
         target *= self.joint_step_limit
         target += previous
-        q = np.maximum(target, self._lower)
-        np.minimum(q, self._upper, out=q)
-        at_joint_limit = _any_joint(q != target)
-        move = np.subtract(q, previous, out=target)
+        # The pose, the move and the reference joints in one fresh array, as the single env's:
+        # the observation's joints and the info's move and desired_joints view it.
+        vectors = np.empty((3, n, 3))
+        observed = vectors[0]
+        np.maximum(target, self._lower, out=observed)
+        np.minimum(observed, self._upper, out=observed)
+        np.not_equal(observed, target, out=flags[1])
+        step_clipped, at_joint_limit = np.logical_or.reduce(flags, axis=2)
+        np.subtract(observed, previous, out=vectors[1])
         if any_resetting:
-            q[resetting] = previous[resetting]
+            observed[resetting] = previous[resetting]
             stepping = ~resetting
             self._step_index += stepping
             self._common_step = None  # set again by the reset below if every env resets
@@ -288,22 +311,22 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             self._step_index += 1
             if self._common_step is not None:
                 self._common_step += 1
-        self._q = q
+        self._q = observed.copy()  # the env's own (the user may change the observation's)
         detected, features, visible = self._measure(self._envs)
         if self._common_step is not None:
             row = min(self._common_step, self._last_row)
             desired, desired_detected = self._desired_pairs[row].copy()
-            joints = self._desired_joints[row].copy()
+            vectors[2] = self._desired_joints[row]
         else:
             rows = np.minimum(self._step_index, self._last_row)
             desired, desired_detected = (
                 self._desired_pairs[rows, 0, self._envs],
                 self._desired_pairs[rows, 1, self._envs],
             )
-            joints = self._desired_joints[rows, self._envs]
+            vectors[2] = self._desired_joints[rows, self._envs]
         feature_error = self._feature_errors(desired, features)
         terminated, info = self._info(
-            move, step_clipped, at_joint_limit, feature_error, detected, desired_detected, joints, visible
+            vectors, step_clipped, at_joint_limit, feature_error, detected, desired_detected, visible
         )
         reward = np.negative(feature_error)
         truncated = (
@@ -311,7 +334,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             if self.max_episode_steps is not None
             else np.zeros(self.num_envs, dtype=bool)
         )
-        observation = {"features": features, "joints": q.copy(), "desired": desired}
+        observation = {"features": features, "joints": observed, "desired": desired}
         if any_resetting:
             indices = np.flatnonzero(resetting)
             reset_observation, reset_info = self._reset_envs(indices)
@@ -327,8 +350,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             if resetting[0]:
                 self._path = [features[0].copy()]
             del self._path[:-RENDER_PATH_LENGTH]
-        self._autoreset = terminated | truncated
-        self._any_autoreset = bool(self._autoreset.any())
+        self._autoreset = autoreset = terminated | truncated
+        self._any_autoreset = np.count_nonzero(autoreset) > 0  # (cheaper than any() on a short array)
         self._last_observation = observation
         return observation, reward, terminated, truncated, info
 
@@ -368,6 +391,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         """Start a new episode in the envs ``indices`` (their ``np_random`` continues); the batch's
         observation and info with those envs' rows filled."""
         m = self._m
+        self._q = self._q.copy()  # the last step's array may be in the user's hands (its observation)
         for index in indices.tolist():
             start, joints, pairs, self._detection_rngs[index], self._noise_rngs[index] = self.env._begin_episode(
                 self._np_randoms[index], self._measurements[index]
@@ -385,17 +409,13 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         detected, features, visible = self._measure(indices)
         desired, desired_detected = self._desired_pairs[0, 0, indices], self._desired_pairs[0, 1, indices]
         feature_error = self._feature_errors(desired, features)
+        # The pose, no move, the first reference's joints (as _info takes them).
+        vectors = np.zeros((3, len(indices), 3))
+        vectors[0], vectors[2] = self._q[indices], self._desired_joints[0, indices]
+        no_flags = np.zeros(len(indices), dtype=bool)
         # A reset's info has no termination entry (the single env ignores an invisible start too).
         _, info = self._info(
-            np.zeros((len(indices), 3)),
-            np.zeros(len(indices), dtype=bool),
-            np.zeros(len(indices), dtype=bool),
-            feature_error,
-            detected,
-            desired_detected,
-            self._desired_joints[0, indices],
-            None,
-            indices,
+            vectors, no_flags, no_flags.copy(), feature_error, detected, desired_detected, None, indices
         )
         self._features = self._features.copy()  # the last step's array is the user's
         self._features[indices] = features
@@ -421,6 +441,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             if row >= self._chunk:
                 self._draw(indices)
                 row = 0
+                if self._additive:
+                    self._rows_surely_visible = self._surely_visible.all(axis=1).tolist()
             self._common_draw_row = row + 1
             self._draw_row += 1
             rows = None
@@ -440,6 +462,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             else:
                 errors = np.stack((self._pixel_errors[rows, 0, indices], self._pixel_errors[rows, 1, indices]))
             detected, features = np.add(projected, errors)
+            if rows is None and self._rows_surely_visible[row]:
+                return detected, features, None
             surely = self._surely_visible[row] if rows is None else self._surely_visible[rows, indices]
             if surely.all():
                 return detected, features, None
@@ -477,22 +501,13 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         return feature_errors(desired, features, self.env._inverse_dot_count)
 
     def _info(
-        self,
-        move,
-        step_clipped,
-        at_joint_limit,
-        feature_error,
-        detected,
-        desired_detected,
-        desired_joints,
-        visible,
-        indices=None,
+        self, vectors, step_clipped, at_joint_limit, feature_error, detected, desired_detected, visible, indices=None
     ):
-        """The task's end and the info of the envs ``indices`` (None: every env, which stepped);
-        ``visible`` None when every dot of every env is visible."""
+        """The task's end and the info of the envs ``indices`` (None: every env, which stepped):
+        ``vectors`` (3, k, 3) holds their poses, moves and reference joints; ``visible`` is None
+        when every dot of every env is visible."""
         every = indices is None  # every env steps: whole arrays, no gathers
-        q = self._q if every else self._q[indices]
-        difference = np.subtract(desired_joints, q)
+        difference = np.subtract(vectors[2], vectors[0])
         np.multiply(difference, difference, out=difference)
         joint_error = difference[:, 0] + difference[:, 1]
         joint_error += difference[:, 2]
@@ -504,9 +519,11 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
                 self._step_index.copy() if every else self._step_index[indices], feature_error
             )
         terminated = np.array(terminated, dtype=bool)  # a copy: the task may return one of its entries
+        n = len(feature_error)
+        mask = self._every_env if n == self.num_envs else np.ones(n, dtype=bool)
         info = {
-            "desired_joints": desired_joints,
-            "move": move,
+            "desired_joints": vectors[2],
+            "move": vectors[1],
             "feature_error": feature_error,
             "joint_error": joint_error,
             "step_clipped": step_clipped,
@@ -515,16 +532,17 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             "desired_detected": desired_detected,
             **entries,
         }
-        n = len(feature_error)
-        mask = self._every_env if n == self.num_envs else np.ones(n, dtype=bool)
         if visible is not None:
             terminated |= ~visible
             reason = np.full(n, None, dtype=object)
             reason[~visible] = _LEFT_THE_IMAGE
-            info["termination_reason"], info["_termination_reason"] = reason, ~visible
-        for key in list(info):
-            if key[0] != "_" and f"_{key}" not in info:
-                info[f"_{key}"] = mask
+            info["termination_reason"] = reason
+        # Every entry's "_key" mask (every env has it), but the termination reason's.
+        info.update(dict.fromkeys(_STEP_MASK_KEYS, mask))
+        for key in entries:
+            info[f"_{key}"] = mask
+        if visible is not None:
+            info["_termination_reason"] = ~visible
         return terminated, info
 
 
@@ -555,11 +573,21 @@ def _noise_options_per_env(n: int, options: dict) -> list[dict]:
     return [{key: per_env[key][index] if key in per_env else options[key] for key in keys} for index in range(n)]
 
 
-def _any_joint(flags: np.ndarray) -> np.ndarray:
-    """Per env, whether any of its three joints' ``flags`` (N, 3) is set (cheaper than ``any(axis=1)``)."""
-    result = flags[:, 0] | flags[:, 1]
-    result |= flags[:, 2]
-    return result
+def _commands(actions, n: int) -> np.ndarray:
+    """The actions as float64 ``(n, 3)`` (the array itself when it is one already; the step does not change it).
+
+    Raises
+    ------
+    ValueError
+        If ``actions`` is not a numeric array of shape ``(n, 3)`` (its values' finiteness is the step's test).
+    """
+    try:
+        commands = np.asarray(actions, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got {actions!r}") from None
+    if commands.shape != (n, 3):
+        raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got shape {commands.shape}")
+    return commands
 
 
 def _expand_info(info: dict, indices: np.ndarray, n: int) -> dict:
