@@ -167,8 +167,11 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._every_env.flags.writeable = False
         self._projected = np.empty((n, m))  # the noise-free features of a step (work array)
         # Per env and joint, whether its command was clipped (row 0) and its move stopped at a
-        # joint limit (row 1) (work array): one reduction over the joints gives both info entries.
-        self._joint_flags = np.empty((2, n, 3), dtype=bool)
+        # joint limit (row 1) (work array). An env's three flags and a fourth always False are
+        # one 32-bit word, nonzero when any flag is: one comparison gives both info entries
+        # (a reduction over three joints costs a loop per env).
+        self._joint_flags = np.zeros((2, n, 4), dtype=bool)
+        self._joint_flag_words = self._joint_flags.view(np.uint32).reshape(2, n)
         #: The last observation returned (for the envs a masked reset leaves alone).
         self._last_observation = {"features": np.zeros((n, m)), "joints": np.zeros((n, 3)), "desired": np.zeros((n, m))}
         self._path: list = []
@@ -277,11 +280,11 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         # np.clip's values, through the two ufuncs (np.clip's Python layer costs more than both).
         clipped = np.maximum(commands, -1.0)
         np.minimum(clipped, 1.0, out=clipped)
-        flags = self._joint_flags
-        np.not_equal(clipped, commands, out=flags[0])
+        flags, flag_words = self._joint_flags, self._joint_flag_words
+        np.not_equal(clipped, commands, out=flags[0, :, :3])
         # A non-finite command is one that clipping changes (inf to 1, NaN != NaN): the full
         # test only when some command was clipped, before any state changes.
-        if np.count_nonzero(flags[0]) and not np.isfinite(commands).all():
+        if np.count_nonzero(flag_words[0]) and not np.isfinite(commands).all():
             raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got non-finite values")
         if self._delay:
             stepping = ~resetting
@@ -299,8 +302,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         observed = vectors[0]
         np.maximum(target, self._lower, out=observed)
         np.minimum(observed, self._upper, out=observed)
-        np.not_equal(observed, target, out=flags[1])
-        step_clipped, at_joint_limit = np.logical_or.reduce(flags, axis=2)
+        np.not_equal(observed, target, out=flags[1, :, :3])
+        step_clipped, at_joint_limit = np.not_equal(flag_words, 0)
         np.subtract(observed, previous, out=vectors[1])
         if any_resetting:
             observed[resetting] = previous[resetting]
