@@ -19,7 +19,7 @@ import numpy as np
 from agents.context import AgentContext, channel_rows
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
 from agents.laws import ControlLaw, make_law
-from agents.linalg import all_finite, batched_safe_solve
+from agents.linalg import all_finite, any_true, batched_safe_solve
 from vs_gym.validation import check_number
 
 
@@ -304,9 +304,16 @@ class ServoAgent(Agent):
         self._stalled_moves = np.zeros(n_envs, int)
         self._dither_sign = np.ones(n_envs)  # alternates, so that successive perturbations cancel out
         self._last_jacobian = None  # (N, m, n): the J behind each env's last action (NaN: exploring)
+        # Steady state: every env had a previous observation and an estimate at the last step, and
+        # so has both now unless an episode starts (an update that fails rolls back, so an estimate
+        # is never lost). The step then skips the per-env checks. Only with the base class's
+        # `ready`, which reads the rolled-back J.
+        self._steady = False
+        self._ready_persists = type(self._estimator).ready is JacobianEstimator.ready
 
     def _start_episodes(self, starts: np.ndarray) -> None:
         """The envs ``starts`` (mask) begin an episode: their rows of everything are forgotten."""
+        self._steady = False
         self._estimator.forget(starts)
         self._law.forget(starts)
         self._has_previous = self._has_previous & ~starts
@@ -328,7 +335,7 @@ class ServoAgent(Agent):
             self._start_batch(n_envs)
         if episode_start is not None:
             starts = np.asarray(episode_start, bool).reshape(-1)
-            if starts.any():
+            if any_true(starts):
                 self._start_episodes(starts)
         previous_desired, ready = self._learn(joints, features, desired)
         actions = self._act(joints, features, desired, previous_desired, ready).astype(np.float32)
@@ -342,6 +349,10 @@ class ServoAgent(Agent):
         """
         estimator, has_previous = self._estimator, self._has_previous
         previous, self._previous = self._previous, (joints, features, desired)
+        if self._steady:  # every env has a previous observation and an estimate: update them all
+            previous_joints, previous_features, previous_desired = previous
+            estimator.update(Move.between(previous_joints, previous_features, joints, features))
+            return previous_desired, True
         if previous is None or not has_previous.all():
             # A first observation (of the batch, or of an episode) has no move to learn from.
             self._has_previous = np.ones(len(joints), bool)
@@ -364,6 +375,7 @@ class ServoAgent(Agent):
             if exploring.any():
                 self._explore(move, exploring)
         if has_previous is None:
+            self._steady = all_ready and self._ready_persists
             return previous_desired, all_ready
         return np.where(has_previous[:, None], previous_desired, desired), all_ready
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from agents.batch import BatchState
 from agents.estimators.base import MIN_JOINT_STEP, Move
-from agents.linalg import einsum
+from agents.linalg import all_true, any_true, einsum
 from vs_gym.validation import check_number
 
 #: Default R (px): the estimated feature error, about 1 px for five dots (paper section 3.1).
@@ -171,7 +171,7 @@ class MoveHistory(BatchState):
         squared = einsum("ec,ec->e", joint_step, joint_step)
         # One reduction per move: NaN or inf anywhere makes the sum non-finite.
         stored = np.isfinite(squared + feature_step.sum(axis=1)) & (squared >= MIN_JOINT_STEP**2)
-        if not stored.any():
+        if not any_true(stored):
             return stored
         fields = (
             joint_step,
@@ -180,12 +180,12 @@ class MoveHistory(BatchState):
             0.5 * (move.joints_before + move.joints_after),
             self.factor1_of(feature_step)[:, None],
         )
-        every = envs is None and stored.all()  # the common case: each env of the batch stores its move
+        every = envs is None and all_true(stored)  # the common case: each env of the batch stores its move
         if every:
             targets, slots = None, self.sizes
         else:
             targets = np.arange(self.n_envs) if envs is None else envs
-            if not stored.all():
+            if not all_true(stored):
                 targets, fields = targets[stored], tuple(field[stored] for field in fields)
             slots = self.sizes[targets]
         if self._buffer is None:
@@ -229,7 +229,7 @@ class MoveHistory(BatchState):
         rows = np.arange(self.n_envs)[:, None] if envs is None else envs[:, None]
         values = self._buffer[rows, np.maximum(indices, 0)]
         missing = indices < 0
-        if missing.any():
+        if any_true(missing):
             values = np.where(missing[..., None], 0.0, values)
         return values if name is None else self.field(values, name)
 
@@ -320,7 +320,7 @@ class MoveHistory(BatchState):
         distance = np.sqrt(einsum("eki,eki->ek", difference, difference))
         reliability = stored[..., self._columns["factor1"]][..., 0] / np.maximum(distance, self.min_distance)
         length = stop - start
-        if length < count or not (sizes == stop).all():
+        if length < count or not all_true(sizes == stop):
             # -inf past an env's size and in the padding up to `count`: never chosen before a move.
             padded = np.full((len(sizes), max(length, count)), -np.inf)
             padded[:, :length] = np.where(np.arange(length) < sizes[:, None], reliability, -np.inf)

@@ -30,6 +30,20 @@ def all_finite(values: np.ndarray) -> bool:
     return math.isfinite(np.vdot(values, values))
 
 
+def any_true(mask: np.ndarray) -> bool:
+    """``mask.any()`` by one C call (``np.count_nonzero``), for the small masks of a control step.
+
+    ``ndarray.any`` and ``ndarray.all`` go through numpy's Python-level reduction wrappers,
+    which cost several times more than counting on arrays of a few envs.
+    """
+    return np.count_nonzero(mask) > 0
+
+
+def all_true(mask: np.ndarray) -> bool:
+    """``mask.all()`` by one C call, as :func:`any_true`."""
+    return np.count_nonzero(mask) == np.size(mask)
+
+
 def _raise_not_converged(error, flag):
     raise np.linalg.LinAlgError("SVD did not converge")
 
@@ -102,9 +116,9 @@ def batched_safe_solve(
         (NaN without one), so that callers keep their last good value.
     """
     matrices, rhs = np.asarray(matrices, dtype=float), np.asarray(rhs, dtype=float)
-    # A NaN or inf anywhere makes a sum non-finite: one reduction per input when all is well.
-    total = matrices.sum() + rhs.sum() + (0.0 if prior is None else prior.sum())
-    usable = math.isfinite(total)
+    # One dot product per input when all is well; otherwise (or if one overflows) the per-system
+    # path below, which gives finite systems the same values.
+    usable = all_finite(matrices) and all_finite(rhs) and (prior is None or all_finite(prior))
     if not usable:
         finite = np.isfinite(matrices.sum(axis=(1, 2))) & np.isfinite(rhs.sum(axis=(1, 2)))
         if prior is not None:
@@ -120,7 +134,7 @@ def batched_safe_solve(
     solution = vt.transpose(0, 2, 1) @ (inverse[:, :, None] * (u.transpose(0, 2, 1) @ rhs))
     if prior is not None:
         solution = prior + solution
-    elif not (largest > 0).all():
+    elif largest.size and not largest.min() > 0.0:  # never NaN: the SVD raises instead
         solution = np.where((largest > 0)[:, :, None], solution, np.nan)
     return solution if usable else np.where(finite[:, None, None], solution, np.nan)
 

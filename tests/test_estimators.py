@@ -23,7 +23,17 @@ from agents.estimators import (
 from agents.estimators.base import MIN_JOINT_STEP
 from agents.estimators.fundmat import EpipolarProblem
 from agents.history import MoveHistory, first_of_stable_sort
-from agents.linalg import all_finite, einsum, safe_solve, stacked_singular_values, stacked_solve, stacked_svd
+from agents.linalg import (
+    all_finite,
+    all_true,
+    any_true,
+    batched_safe_solve,
+    einsum,
+    safe_solve,
+    stacked_singular_values,
+    stacked_solve,
+    stacked_svd,
+)
 
 M, N = 20, 3  # five points, three joints
 
@@ -82,6 +92,40 @@ def test_all_finite_is_isfinite_all_and_never_warns():
             assert all_finite(values) == bool(np.isfinite(values).all())
     # Beyond about 1e154 the sum of squares overflows: "maybe not finite", never a false "finite".
     assert not all_finite(np.array([1e200]))
+
+
+def test_any_true_and_all_true_are_any_and_all():
+    rng = np.random.default_rng(13)
+    for shape in [(0,), (1,), (2,), (5, 3), (2, 4, 3)]:
+        for _ in range(20):
+            mask = rng.random(shape) < rng.choice([0.0, 0.5, 1.0])
+            assert any_true(mask) == bool(mask.any()) and all_true(mask) == bool(mask.all())
+            values = np.where(mask, rng.choice([np.nan, 1.0, -2.0]), 0.0)  # nonzero counts, as for any and all
+            assert any_true(values) == bool(values.any()) and all_true(values) == bool(values.all())
+
+
+def test_batched_safe_solve_is_the_pseudo_inverse_and_each_system_alone():
+    """Each system of a batch against numpy.linalg.pinv, and to the bit against itself solved alone,
+    whichever path the batch takes: all finite, a non-finite system, entries whose squares overflow."""
+    rng = np.random.default_rng(14)
+    matrices, rhs, prior = rng.normal(size=(4, 10, 3)), rng.normal(size=(4, 10, 2)), rng.normal(size=(4, 3, 2))
+    matrices[1] *= 2.0**530  # finite, but its sum of squares overflows: the per-system path
+    matrices[2, 3, 1] = np.nan  # not finite: NaN, the others unaffected
+    matrices[3] = 0.0  # zero: the prior, or NaN without one
+    for with_prior in (False, True):
+        given = prior if with_prior else None
+        solution = batched_safe_solve(matrices, rhs, prior=given)
+        for env in range(4):
+            alone = batched_safe_solve(
+                matrices[env : env + 1], rhs[env : env + 1], prior=None if given is None else given[env : env + 1]
+            )
+            np.testing.assert_array_equal(solution[env], alone[0])
+        for env in (0, 1):
+            np.testing.assert_allclose(
+                solution[env], np.linalg.pinv(matrices[env]) @ rhs[env], rtol=1e-9, atol=1e-12 if with_prior else 0.0
+            )
+        assert np.isnan(solution[2]).all()
+        np.testing.assert_array_equal(solution[3], prior[3] if with_prior else np.full((3, 2), np.nan))
 
 
 def test_safe_solve_keeps_prior_in_undetermined_directions():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
+from agents.linalg import all_true
 from vs_gym.validation import check_number
 
 
@@ -39,7 +40,7 @@ class BroydenEstimator(JacobianEstimator):
         squared_norm = (move.joint_step * move.joint_step).sum(axis=1)
         moved = squared_norm >= MIN_JOINT_STEP**2
         residual = move.feature_step[:, :, None] - jacobian @ joint_step  # (k, m, 1)
-        if moved.all():  # the common case: no env skips the move
+        if all_true(moved):  # the common case: no env skips the move
             scale = self.alpha / squared_norm
         else:
             scale = np.where(moved, self.alpha, 0.0) / np.where(moved, squared_norm, 1.0)

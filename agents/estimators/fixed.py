@@ -21,3 +21,5 @@ class FixedJacobian(JacobianEstimator):
     def update(self, move: Move, envs=None) -> np.ndarray:
         """Learn nothing: the estimate stays the initial one."""
         return self.J
+
+    update.rolls_back = True  # it changes nothing, so it needs no rollback (the base class then leaves it as is)

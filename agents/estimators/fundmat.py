@@ -10,7 +10,7 @@ from agents.batch import check_env_count, per_env_value
 from agents.estimators.last_moves import LastMovesEstimator
 from agents.estimators.robust import DEFAULT_THRESHOLD, irls_solve, loss_cost, loss_weights
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT
-from agents.linalg import DEFAULT_RCOND, all_finite, einsum, stacked_solve
+from agents.linalg import DEFAULT_RCOND, all_finite, all_true, any_true, einsum, stacked_solve
 from vs_gym.validation import check_choice, check_integer, check_number
 
 #: Valid values of ``epipolar_residual``.
@@ -308,7 +308,7 @@ class EpipolarProblem:
             scale = float(weight) / np.maximum(np.hypot(self.line2[..., 0], self.line2[..., 1]), 1e-300)
         else:
             scale = np.full(ones.shape[:-1], float(weight))
-        if epipolar_valid is not None and not epipolar_valid.all():
+        if epipolar_valid is not None and not all_true(epipolar_valid):
             scale = np.where(epipolar_valid[:, :, None], scale, 0.0)
         self.scale = scale.swapaxes(1, 2)  # (B, P, E)
         self._gradient_scale = self.scale[..., None]
@@ -431,7 +431,7 @@ class EpipolarProblem:
             trial_linear, trial_epipolar, trial_parts = problem._residuals(trial)
             trial_cost = problem._cost(trial_linear, trial_epipolar, robust)
             better = trial_cost < cost
-            if better.all():  # the common case: every point accepts its step
+            if all_true(better):  # the common case: every point accepts its step
                 grouped, linear, epipolar, parts = trial, trial_linear, trial_epipolar, trial_parts
                 done |= cost - trial_cost <= tolerance * cost
                 cost = trial_cost
@@ -447,14 +447,14 @@ class EpipolarProblem:
                 # Bounded so that a point rejecting step after step cannot overflow it.
                 damping = np.where(better, damping * 0.1, np.minimum(damping * 10.0, 1e16))
             stopped = done.all(axis=1)  # envs each of whose points' cost has stopped changing
-            if iteration + 1 == max_iterations or not stopped.any():
+            if iteration + 1 == max_iterations or not any_true(stopped):
                 continue
             if positions is None:
                 iterations += counted
             else:
                 iterations[positions] += counted
             counted = 0
-            if stopped.all():
+            if all_true(stopped):
                 break
             # Iterate on the envs still running only (each env's problem is its own).
             if final is None:

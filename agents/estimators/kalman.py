@@ -6,7 +6,7 @@ import numpy as np
 
 from agents.batch import check_env_count, env_rows, per_env_value
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
-from agents.linalg import all_finite, einsum
+from agents.linalg import all_finite, all_true, any_true, einsum
 from vs_gym.validation import check_number
 
 #: Default feature noise sigma (px): the paper's bound on the centroid detection error.
@@ -223,7 +223,7 @@ class KalmanEstimator(JacobianEstimator):
         jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
         joint_step = move.joint_step
         moved = einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
-        if not moved.any():
+        if not any_true(moved):
             return
         count, m, n = jacobian.shape
         measurement = self._row_variance(envs)
@@ -243,7 +243,7 @@ class KalmanEstimator(JacobianEstimator):
         jacobian, state, covariance = self.rows("J", envs), self.rows("x", envs), self.rows("P", envs)
         joint_step = move.joint_step
         moved = einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
-        if not moved.any():
+        if not any_true(moved):
             return
         count, m, n = jacobian.shape
         predicted = covariance + self.R_eta
@@ -263,14 +263,14 @@ class KalmanEstimator(JacobianEstimator):
         finite (a corrupted measurement, a singular system), the env keeps all it had.
         """
         keep = None  # the common case: every env updated, every value finite
-        if not (updated.all() and all_finite(state) and all_finite(covariance)):
+        if not (all_true(updated) and all_finite(state) and all_finite(covariance)):
             keep = ~updated | ~(
                 np.isfinite(state).all(axis=1) & np.isfinite(covariance).all(axis=tuple(range(1, covariance.ndim)))
             )
         count, m, n = len(state), *self.J.shape[1:]
         covariance = 0.5 * (covariance + covariance.swapaxes(-1, -2))
         values = {"x": state, "P": covariance, "K": gain, **(extra or {})}
-        if keep is not None and keep.any():  # else every env takes its update as it is
+        if keep is not None and any_true(keep):  # else every env takes its update as it is
             for name, value in values.items():
                 old = getattr(self, name)
                 if old is None:

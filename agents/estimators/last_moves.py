@@ -6,7 +6,7 @@ import numpy as np
 
 from agents.estimators.base import JacobianEstimator, Move
 from agents.history import DEFAULT_FEATURE_ERROR, DEFAULT_MIN_DISTANCE, DEFAULT_RELIABLE_INCREMENT, MoveHistory
-from agents.linalg import DEFAULT_RCOND, batched_safe_solve, stacked_singular_values
+from agents.linalg import DEFAULT_RCOND, all_true, any_true, batched_safe_solve, stacked_singular_values
 from vs_gym.validation import check_choice, check_integer, check_number
 
 #: Valid values of ``selection``.
@@ -149,10 +149,10 @@ class LastMovesEstimator(JacobianEstimator):
     def update(self, move: Move, envs=None) -> np.ndarray:
         """Store ``move`` and solve eq. 2 over the selected moves, in each env of ``envs``."""
         stored = self.history.add(move, envs)
-        if not stored.any():
+        if not any_true(stored):
             return self.J
         rows = envs
-        if not stored.all():  # the other envs' estimates stay as they were
+        if not all_true(stored):  # the other envs' estimates stay as they were
             rows = np.flatnonzero(stored) if envs is None else envs[stored]
             move = move.rows(stored)
         joints = move.joints_after

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from agents.estimators.base import MIN_JOINT_STEP, JacobianEstimator, Move
-from agents.linalg import all_finite, einsum
+from agents.linalg import all_finite, all_true, einsum
 from vs_gym.validation import check_number
 
 #: Default bound on the eigenvalues of P ((mm or deg)^-2): see :class:`RLSEstimator`.
@@ -79,7 +79,7 @@ class RLSEstimator(JacobianEstimator):
         jacobian, covariance = self.rows("J", envs), self.rows("P", envs)
         joint_step = move.joint_step
         moved = einsum("ec,ec->e", joint_step, joint_step) >= MIN_JOINT_STEP**2
-        every = moved.all()
+        every = all_true(moved)
         if not every:
             joint_step = np.where(moved[:, None], joint_step, 0.0)  # a zero step changes neither J nor P
         gain = einsum("eij,ej->ei", covariance, joint_step)
@@ -108,7 +108,7 @@ class RLSEstimator(JacobianEstimator):
             return covariance
         finite = np.isfinite(covariance).all(axis=(1, 2))
         within = finite & (traces <= self.max_covariance)
-        if within.all():
+        if all_true(within):
             return covariance
         n = covariance.shape[1]
         safe = np.where(finite[:, None, None], covariance, np.eye(n))
