@@ -17,6 +17,8 @@ The extracted eq. 13 is garbled; the form above is the project's reading (paper.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from agents.batch import BatchState
@@ -107,6 +109,9 @@ class MoveHistory(BatchState):
         # storing a move is one write; `_columns` maps a field to its columns.
         self._buffer = None
         self._columns: dict[str, slice] = {}
+        # Per env, the moves the last selection over every move chose (N, count): a hint that
+        # bounds the next one (`first_of_stable_sort`'s probe), never part of the state.
+        self._last_choice = None
 
     def clear(self) -> None:
         """Forget every move of every env."""
@@ -325,11 +330,24 @@ class MoveHistory(BatchState):
             padded = np.full((len(sizes), max(length, count)), -np.inf)
             padded[:, :length] = np.where(np.arange(length) < sizes[:, None], reliability, -np.inf)
             reliability = padded
-        chosen = first_of_stable_sort(-reliability, count)
-        return np.where(chosen < (sizes - start)[:, None], chosen + start, -1)
+        # The last choice over every move is the probe: the joints have moved little since.
+        probe = None
+        if among_last is None and self._last_choice is not None and self._last_choice.shape == (self.n_envs, count):
+            probe = self._last_choice if envs is None else self._last_choice[envs]
+        chosen = first_of_stable_sort(-reliability, count, probe)
+        chosen = np.where(chosen < (sizes - start)[:, None], chosen + start, -1)
+        if among_last is None and chosen.shape[1] == count:
+            if self._last_choice is None or self._last_choice.shape != (self.n_envs, count):
+                self._last_choice = np.zeros((self.n_envs, count), int)
+            self._last_choice[slice(None) if envs is None else envs] = chosen
+        return chosen
 
 
-def first_of_stable_sort(keys: np.ndarray, count: int) -> np.ndarray:
+#: A probe of :func:`first_of_stable_sort` is used when it leaves at most this fraction of the keys.
+PROBE_FRACTION = 0.25
+
+
+def first_of_stable_sort(keys: np.ndarray, count: int, probe: np.ndarray | None = None) -> np.ndarray:
     """``np.argsort(keys, axis=1, kind="stable")[:, :count]`` without sorting every key.
 
     The ``count`` smallest keys of each row (ties in the order of their columns, as a stable
@@ -337,19 +355,33 @@ def first_of_stable_sort(keys: np.ndarray, count: int) -> np.ndarray:
     key: linear in the number of keys, where the sort is not. Keys are finite or infinite,
     never NaN (a NaN row falls back to the sort).
 
+    With a ``probe``, ``count`` columns per row expected among the smallest (the last
+    selection of a slowly changing ranking), the largest of their keys bounds the selection:
+    when at least ``count`` keys of a row lie at or below it, the selection is among those,
+    and they alone are sorted. The result is the same whatever the probe (out-of-range
+    columns are clipped; a probe whose bound leaves too few or too many keys is not used): it
+    only makes the search faster when the probe is good.
+
     Parameters
     ----------
     keys : ndarray, shape (k, L)
     count : int
         How many columns to return, 1 <= count.
+    probe : ndarray, shape (k, count) of int, optional
+        Columns of each row whose keys are likely among the smallest.
 
     Returns
     -------
     ndarray, shape (k, min(count, L)) of int
     """
     rows, width = keys.shape
-    if width <= count or np.isnan(keys).any():
+    # A NaN anywhere makes the sum NaN (so does +inf with -inf: the sort then, which is exact too).
+    if width <= count or math.isnan(keys.sum()):
         return np.argsort(keys, axis=1, kind="stable")[:, :count]
+    if probe is not None and width * PROBE_FRACTION > count:
+        selected = _first_below_probe(keys, count, probe)
+        if selected is not None:
+            return selected
     if rows == 1:  # one env: flat indices, no row bookkeeping
         row = keys[0]
         threshold = np.partition(row, count - 1)[count - 1]
@@ -368,3 +400,26 @@ def first_of_stable_sort(keys: np.ndarray, count: int) -> np.ndarray:
     columns = np.nonzero(wanted)[1].reshape(rows, count)  # row-major: each row's columns in order
     order = np.argsort(np.take_along_axis(keys, columns, axis=1), axis=1, kind="stable")
     return np.take_along_axis(columns, order, axis=1)
+
+
+def _first_below_probe(keys: np.ndarray, count: int, probe: np.ndarray) -> np.ndarray | None:
+    """:func:`first_of_stable_sort` among the keys at or below each row's largest probed key; None if
+    that leaves a row fewer than ``count`` keys, or more than :data:`PROBE_FRACTION` of all keys remain.
+
+    Exact: a row with ``count`` keys at or below the bound has its ``count``-th smallest key
+    there too, so every key of the selection is among them; sorted by row, then key, with ties
+    in the order of their columns (a stable sort of them in that order), each row's first
+    ``count`` are those of the stable sort of the whole row.
+    """
+    rows, width = keys.shape
+    flat = keys.ravel()
+    offsets = np.arange(0, rows * width, width)[:, None]
+    bound = np.maximum.reduce(flat[np.minimum(np.maximum(probe, 0), width - 1) + offsets], axis=1)
+    positions = np.flatnonzero(keys <= bound[:, None])  # row-major: by row, then by column
+    row_of = positions // width
+    sizes = np.bincount(row_of, minlength=rows)
+    if np.minimum.reduce(sizes) < count or len(positions) > keys.size * PROBE_FRACTION:
+        return None
+    order = np.lexsort((flat[positions], row_of))  # by row, then key; ties keep their order (stable)
+    firsts = (np.cumsum(sizes) - sizes)[:, None] + np.arange(count)
+    return positions[order[firsts]] - offsets

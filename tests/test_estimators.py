@@ -12,6 +12,7 @@ import scipy.optimize
 
 import agents
 import vs_gym  # noqa: F401  (registers the environments)
+from agents import history as history_module
 from agents.estimators import (
     BroydenEstimator,
     FundamentalMatrixEstimator,
@@ -186,6 +187,33 @@ def test_first_of_stable_sort_is_the_head_of_a_stable_argsort(rows):
         np.testing.assert_array_equal(first_of_stable_sort(keys, count), expected)
 
 
+@pytest.mark.parametrize("rows", [1, 3])
+def test_first_of_stable_sort_with_a_probe_is_the_head_of_a_stable_argsort(rows):
+    """Whatever the probe (the answer, near it, random, repeated or out-of-range columns), the same selection."""
+    rng = np.random.default_rng(20 + rows)
+    used = 0
+    for trial in range(600):
+        width, count = int(rng.integers(20, 300)), int(rng.integers(1, 12))
+        if trial % 2:
+            keys = rng.integers(0, 40, size=(rows, width)).astype(float)  # ties
+            keys[rng.random((rows, width)) < 0.1] = rng.choice([np.inf, -np.inf])
+        else:
+            keys = -rng.random((rows, width))
+        expected = np.argsort(keys, axis=1, kind="stable")[:, :count]
+        kind = trial % 4
+        if kind == 0:  # the answer itself
+            probe = expected.copy()
+        elif kind == 1:  # the answer with a few columns replaced
+            probe = np.where(rng.random(expected.shape) < 0.3, rng.integers(0, width, expected.shape), expected)
+        elif kind == 2:  # anything, repeated columns included
+            probe = rng.integers(0, width, size=(rows, count))
+        else:  # out of range, as -1 for missing moves
+            probe = np.where(rng.random(expected.shape) < 0.5, -1, expected + width)
+        used += history_module._first_below_probe(keys, count, probe) is not None
+        np.testing.assert_array_equal(first_of_stable_sort(keys, count, probe), expected)
+    assert used > 100  # the probe path was taken, not only the partition
+
+
 def test_most_reliable_read_from_the_buffer_is_the_selection_over_gathered_moves():
     """Reliabilities read from the buffer select what the general path (gather the candidates, sort) selects."""
     rng = np.random.default_rng(5)
@@ -211,6 +239,26 @@ def test_most_reliable_read_from_the_buffer_is_the_selection_over_gathered_moves
                 np.testing.assert_array_equal(selected, expected)
                 if envs is not None and list(envs) == [0]:
                     np.testing.assert_array_equal(single.most_reliable(count, current[:1], among_last), expected)
+
+
+def test_most_reliable_along_a_slow_path_is_the_stable_sort_of_every_move():
+    """Joints that move little from step to step (the last choice a good probe): the selection of a stable sort."""
+    rng = np.random.default_rng(6)
+    history = MoveHistory()
+    history.resize(2)
+    joints = np.zeros((2, N))
+    for step in range(400):
+        after = joints + rng.normal(0.0, 0.3, size=(2, N))
+        history.add(Move.between(joints, rng.normal(size=(2, M)), after, rng.normal(size=(2, M))))
+        joints = after
+        if step < 10:  # fewer moves than the selection: padded, as tested above
+            continue
+        envs = None if step % 5 else np.array([1])
+        rows = slice(None) if envs is None else envs
+        candidates = history._all(envs)
+        reliability = np.where(candidates >= 0, history.reliability(joints[rows], candidates, envs), -np.inf)
+        expected = np.take_along_axis(candidates, np.argsort(-reliability, axis=1, kind="stable")[:, :10], axis=1)
+        np.testing.assert_array_equal(history.most_reliable(10, joints[rows], envs=envs), expected)
 
 
 def test_history_grows_beyond_its_initial_capacity():
