@@ -241,13 +241,14 @@ def test_true_jacobians_of_a_batch_of_poses_are_those_of_single_poses():
             np.testing.assert_array_equal(rig.jacobian_many(poses[:count]), singles[:count])
 
 
-def test_a_batch_recorder_gives_each_env_the_log_of_its_own_recorder():
-    """``BatchEpisodeRecorder`` (one gather per step) against one ``EpisodeRecorder`` per env."""
+@pytest.mark.parametrize("capacity", [1, 256])  # 1: the rows grow at many steps; 256: never
+def test_a_batch_recorder_gives_each_env_the_log_of_its_own_recorder(capacity):
+    """``BatchEpisodeRecorder`` (one row of every env per step) against one ``EpisodeRecorder`` per env."""
     from vs_gym.metrics import BatchEpisodeRecorder, EpisodeRecorder
 
     count = 4
     vector = harness.make_vector_env(count, 3, "0.5", n_trajectories=2)
-    batch = BatchEpisodeRecorder(count, 2)
+    batch = BatchEpisodeRecorder(count, 2, capacity=capacity)
     singles = [EpisodeRecorder(2) for _ in range(count)]
     rng = np.random.default_rng(0)
     observation, info = vector.reset(seed=[1, 2, 3, 4])
@@ -342,3 +343,65 @@ def test_every_noise_level_of_an_agent_runs_in_one_batch_with_the_records_of_sin
     # The measured noise differs between the levels, so a shared context would give other runs.
     kalman = [record for record in batched if record["agent"] == "KALMAN" and record["seed"] == 0]
     assert len({record["index_0"] for record in kalman}) == 3
+
+
+def test_step_rows_keep_every_row_as_they_grow():
+    from vs_gym.metrics import StepRows
+
+    rows = StepRows(capacity=2)
+    assert rows.get("values") is None
+    rng = np.random.default_rng(1)
+    written = [rng.normal(size=(3, 2)) for _ in range(9)]
+    for step, values in enumerate(written):
+        row = rows.add_row()
+        assert row == step
+        rows.put("values", row, values)
+        if step >= 4:  # an array first written at a later step: the rows before are zeros
+            rows.put("late", row, step % 2 == 0, bool)
+    np.testing.assert_array_equal(rows.get("values"), np.stack(written))
+    assert rows.get("late").dtype == bool and rows.get("late").tolist() == [False] * 4 + [True, False] * 2 + [True]
+
+
+@needs_batches
+def test_the_logs_after_a_batched_episode_hold_the_paths_seen_step_by_step():
+    """``on_log``'s tracking steps (the figure runs' paths) are those an ``on_step`` reads at every step."""
+    seeds = [3, 4]
+    vector = harness.make_vector_env(len(seeds), 3, ["0", "0.5"], n_trajectories=2)
+    joints, references = {0: [], 1: []}, {0: [], 1: []}
+
+    def on_step(index, observation, info):
+        if info["phase"][index] == "tracking":
+            joints[index].append(observation["joints"][index].copy())
+            references[index].append(info["desired_joints"][index].copy())
+
+    logs = {}
+    records = harness.run_batched_episodes(
+        vector, harness.make_agent("RLS", vector, seed=seeds), seeds, on_step=on_step, on_log=logs.__setitem__
+    )
+    assert sorted(logs) == [0, 1]
+    for index, record in enumerate(records):
+        assert len(joints[index]) == record["tracking_steps"] == 60
+        np.testing.assert_array_equal(logs[index].joints, np.array(joints[index]))
+        np.testing.assert_array_equal(logs[index].desired_joints, np.array(references[index]))
+
+
+class FailingAtOnce(Misbehaving):
+    """Misbehaving's NaN action at the first step: a run that ends before it counted any step."""
+
+    PUSH_STEP, NAN_STEP = 10**9, 1
+
+
+@needs_batches
+def test_a_run_of_a_batch_ending_before_its_first_step_gets_the_single_runs_record():
+    seeds = [5, 6]
+    vector = harness.make_vector_env(len(seeds), 2, "0.5", n_trajectories=1)
+    agent = FailingAtOnce(harness.make_agent("KALMAN", vector, seed=seeds), seeds, None, 6)
+    batched = harness.run_batched_episodes(vector, agent, seeds)
+    single = []
+    for seed in seeds:
+        env = harness.make_env(2, "0.5", n_trajectories=1)
+        agent = FailingAtOnce(harness.make_agent("KALMAN", env, seed=seed), [seed], None, 6)
+        single.append(harness.run_episode(env, agent, seed))
+    assert_same_records(batched, single)
+    assert batched[1]["steps"] == 0 and batched[1]["failure_reason"] == "non-finite action at step 1"
+    assert math.isnan(batched[1]["index_0"]) and batched[0]["completed"]

@@ -167,6 +167,48 @@ class EpisodeRecorder:
         return EpisodeLog(**arrays, n_trajectories=self.n_trajectories, n_cameras=self.n_cameras)
 
 
+class StepRows:
+    """Per-step arrays of a batch of envs, one row per step, preallocated and grown by doubling.
+
+    A step's values go into row ``add_row()`` of each named array (:meth:`put`), allocated at
+    its first value with that value's shape; a row never put holds zeros (False). Writing a
+    step is one copy per array instead of a new array per step and a concatenation at the end.
+
+    Parameters
+    ----------
+    capacity : int
+        Rows allocated at first (an episode's length: no growth).
+    """
+
+    def __init__(self, capacity: int = 256):
+        self.length = 0
+        self._capacity = max(1, int(capacity))
+        self._arrays: dict[str, np.ndarray] = {}
+
+    def add_row(self) -> int:
+        """The index of a new row (a step), the arrays grown if they are full."""
+        if self.length == self._capacity:
+            self._capacity *= 2
+            for name, array in self._arrays.items():
+                grown = np.zeros((self._capacity, *array.shape[1:]), array.dtype)
+                grown[: self.length] = array[: self.length]
+                self._arrays[name] = grown
+        self.length += 1
+        return self.length - 1
+
+    def put(self, name: str, row: int, value, dtype=float) -> None:
+        """Set row ``row`` of array ``name`` to ``value`` (the array is allocated as ``dtype`` at its first value)."""
+        array = self._arrays.get(name)
+        if array is None:
+            array = self._arrays[name] = np.zeros((self._capacity, *np.shape(value)), dtype)
+        array[row] = value
+
+    def get(self, name: str) -> np.ndarray | None:
+        """The rows of array ``name`` so far, ``(length, ...)`` (a view), or None if nothing was put in it."""
+        array = self._arrays.get(name)
+        return None if array is None else array[: self.length]
+
+
 class BatchEpisodeRecorder:
     """The :class:`EpisodeRecorder` of every env of a vector env at once: one call per step.
 
@@ -174,58 +216,68 @@ class BatchEpisodeRecorder:
     mask ``envs`` (None: all) from a batched observation and Gymnasium's dict-of-arrays info;
     ``log(index)`` is exactly the log an :class:`EpisodeRecorder` fed ``record(observation,
     info, env_index=index)`` at the same steps would give (the same rows, values and order; a
-    test checks it), at the cost of one gather per step instead of one per env and step.
+    test checks it). A step is one copy of each batched array into preallocated rows
+    (:class:`StepRows`), every env's row at once with a mask of the envs kept; the rows are
+    split env by env only when a log is asked for.
+
+    Parameters
+    ----------
+    n_envs : int
+        Envs of the vector env.
+    n_trajectories : int
+        Trajectories of an episode (the logs' ``n_trajectories``).
+    n_cameras : int
+        Cameras of the rig.
+    capacity : int
+        Steps allocated at first (an episode's length avoids any growth).
     """
 
-    def __init__(self, n_envs: int, n_trajectories: int, n_cameras: int = 2):
+    def __init__(self, n_envs: int, n_trajectories: int, n_cameras: int = 2, capacity: int = 256):
         self.n_envs = n_envs
         self.n_trajectories = n_trajectories
         self.n_cameras = n_cameras
-        self._envs: list[np.ndarray] = []  # per recorded step, the envs kept
-        self._rows: dict[str, list] = {field: [] for field, *_ in _RECORDED}
-        self._rows["features_detected"], self._rows["desired_detected"] = [], []
-        self._stacked: tuple[np.ndarray, dict] | None = None
+        self._rows = StepRows(capacity)  # per recorded step: "kept" (the envs kept) and every log field
 
     def record(self, observation: dict, info: dict, envs=None) -> None:
         """Keep one step's values of the envs ``envs`` (boolean mask, None: all) that are tracking."""
-        phase, has_phase = info.get("phase"), info.get("_phase")
+        phase = info.get("phase")
         if phase is None:
             return
         keep = np.asarray(phase) == "tracking"
+        has_phase = info.get("_phase")
         if has_phase is not None:
             keep &= np.asarray(has_phase, dtype=bool)
         if envs is not None:
             keep &= np.asarray(envs, dtype=bool)
         if not keep.any():
             return
-        rows = np.flatnonzero(keep)
-        self._stacked = None
-        self._envs.append(rows)
+        rows = self._rows
+        row = rows.add_row()
+        rows.put("kept", row, keep, bool)
         sources = {"observation": observation, "info": info}
         for field, source, key in _RECORDED:
-            self._rows[field].append(np.asarray(sources[source][key], dtype=float)[rows])
+            rows.put(field, row, sources[source][key])
         for field, fallback in (("features_detected", "features"), ("desired_detected", "desired")):
-            value, present = info.get(field), info.get(f"_{field}")
-            measured = np.asarray(observation[fallback], dtype=float)[rows]
+            value = info.get(field)
             if value is None:
-                self._rows[field].append(measured)
+                rows.put(field, row, observation[fallback])
                 continue
-            value = np.asarray(value, dtype=float)[rows]
-            if present is not None:  # an env without the entry uses the observation's, as EpisodeRecorder does
-                value = np.where(np.asarray(present, dtype=bool)[rows][:, None], value, measured)
-            self._rows[field].append(value)
+            rows.put(field, row, value)
+            present = info.get(f"_{field}")
+            if present is not None and not np.all(present):
+                # An env without the entry uses the observation's, as EpisodeRecorder does.
+                absent = ~np.asarray(present, dtype=bool)
+                rows.get(field)[row, absent] = np.asarray(observation[fallback], dtype=float)[absent]
 
     def log(self, index: int) -> EpisodeLog:
         """The log of env ``index``'s tracking steps recorded so far (ValueError if it has none)."""
-        if self._stacked is None:
-            envs = np.concatenate(self._envs) if self._envs else np.zeros(0, dtype=np.intp)
-            self._stacked = (envs, {key: np.concatenate(rows) for key, rows in self._rows.items() if rows})
-        envs, arrays = self._stacked
-        mine = envs == index
-        if not mine.any():
+        kept = self._rows.get("kept")
+        mine = None if kept is None else kept[:, index]
+        if mine is None or not mine.any():
             raise ValueError("no tracking step was recorded: the episode ended before tracking started")
+        fields = [field for field, *_ in _RECORDED] + ["features_detected", "desired_detected"]
         return EpisodeLog(
-            **{key: values[mine] for key, values in arrays.items()},
+            **{field: self._rows.get(field)[mine, index] for field in fields},
             n_trajectories=self.n_trajectories,
             n_cameras=self.n_cameras,
         )

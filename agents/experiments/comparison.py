@@ -625,21 +625,21 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
         )
         agent = harness.make_agent(first.agent, env, law=config.law, context=context)
         kept = {index for index, task in enumerate(tasks) if task.keep_path}
-        joints = {index: [] for index in kept}
-        references = {index: [] for index in kept}
+        joints, references = {}, {}
 
-        def keep(index, observation, info):
-            if index in kept and info["phase"][index] == "tracking":
-                joints[index].append(np.array(observation["joints"][index], dtype=float))
-                references[index].append(np.array(info["desired_joints"][index], dtype=float))
+        def keep(index, log):
+            # The path of a figure run: the joints and reference joints of its tracking steps.
+            if index in kept:
+                joints[index] = [] if log is None else log.joints
+                references[index] = [] if log is None else log.desired_joints
 
         try:
             results = harness.run_batched_episodes(
                 env,
                 agent,
                 seeds,
-                on_step=keep if kept else None,
                 runaway_feature_error_px=config.runaway_feature_error_px,
+                on_log=keep if kept else None,
             )
         except harness.BatchFailed:
             return [run_task(task) for task in tasks]

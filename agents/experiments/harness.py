@@ -23,7 +23,14 @@ import agents
 import vs_gym  # noqa: F401  (registers the environments)
 from agents.laws import LAWS
 from vs_gym.imaging import FEATURE_MODES
-from vs_gym.metrics import BatchEpisodeRecorder, EpisodeRecorder, noise_free_index_0, summarize
+from vs_gym.metrics import (
+    BatchEpisodeRecorder,
+    EpisodeLog,
+    EpisodeRecorder,
+    StepRows,
+    noise_free_index_0,
+    summarize,
+)
 from vs_gym.noise import make_noise
 from vs_gym.validation import parse_spec
 
@@ -299,16 +306,25 @@ class _EstimateLog:
     at less cost: the estimates in use are the estimator's ``J`` of the envs that are ``ready``
     (the J behind the action, a copy of it), and a move-set estimator's conditions are
     :func:`agents.estimators.last_moves.condition_numbers` of its ``solved_joint_steps`` and
-    ``solved_counts``, which are kept (never changed in place) and computed once after the
-    episode, one batched SVD instead of one per step (the same LAPACK call on each matrix, so
-    the same values to the bit; a test checks both readings agree).
+    ``solved_counts``, copied at each step and computed once after the episode, one batched SVD
+    instead of one per step (the same LAPACK call on each matrix, so the same values to the bit;
+    a test checks both readings agree).
+
+    A step's readings of every env go into one row of preallocated arrays
+    (:class:`vs_gym.metrics.StepRows`) with a mask of the envs whose estimate was used; they are
+    split env by env after the episode (:meth:`env_arrays`).
     """
 
-    def __init__(self, agent):
+    def __init__(self, agent, n_envs: int, capacity: int = 256):
         self.agent = agent
+        self.n_envs = n_envs
         self.mode: str | None = None  # "none", "live", "estimator" (decided at the first step)
         self.conditions_mode = "live"
-        self.envs, self.estimates, self.poses, self.conditions = [], [], [], []
+        #: Per step with an estimate used: "used" (the envs), "estimates" (N, m, n), "poses"
+        #: (N, n), and the move conditions' readings ("conditions", or the deferred
+        #: "solved_joint_steps" and "solved_counts").
+        self.rows = StepRows(capacity)
+        self._all_conditions: np.ndarray | None = None  # (steps, N), computed once after the episode
 
     def _decide(self) -> None:
         from agents.base import ServoAgent
@@ -332,68 +348,73 @@ class _EstimateLog:
             elif condition is LastMovesEstimator.move_condition:
                 self.conditions_mode = "deferred"
 
-    def record(self, running: np.ndarray, joints) -> None:
-        """After a ``predict``: the estimates the envs ``running`` (indices) used, at ``joints()`` (N, n)."""
+    def record(self, running: np.ndarray | None, joints) -> None:
+        """After a ``predict``: the estimates the envs ``running`` (mask, None: all) used, at ``joints()`` (N, n)."""
         if self.mode is None:
             self._decide()
         if self.mode == "none":
             return
+        rows = self.rows
         if self.mode == "estimator":
             estimator = self.agent.estimator
-            rows = running[estimator.ready[running]]
-            if rows.size == 0:
+            used = estimator.ready if running is None else estimator.ready & running
+            if not used.any():
                 return
-            estimates = estimator.J[rows]
+            row = rows.add_row()
+            rows.put("estimates", row, estimator.J)
         else:
             values = self.agent.jacobian_estimates()
-            rows = np.array([index for index in running if values[index] is not None], dtype=np.intp)
-            if rows.size == 0:
+            used = np.array([value is not None for value in values], dtype=bool)
+            if running is not None:
+                used &= running
+            if not used.any():
                 return
-            estimates = np.array([values[index] for index in rows], dtype=float)
-        self.envs.append(rows)
-        self.estimates.append(estimates)
-        self.poses.append(joints()[rows])  # the truths at these poses come after the episode
-        if self.conditions_mode == "none":
-            self.conditions.append(len(rows))
-        elif self.conditions_mode == "deferred":
+            indices = np.flatnonzero(used)
+            estimates = np.full((self.n_envs, *np.shape(values[indices[0]])), np.nan)
+            for index in indices:
+                estimates[index] = values[index]
+            row = rows.add_row()
+            rows.put("estimates", row, estimates)
+        rows.put("used", row, used, bool)
+        rows.put("poses", row, joints())  # the truths at these poses come after the episode
+        self._all_conditions = None
+        if self.conditions_mode == "deferred":
             estimator = self.agent.estimator
             steps, counts = estimator.solved_joint_steps, estimator.solved_counts
-            self.conditions.append(len(rows) if steps is None else (steps[rows], counts[rows]))
-        else:
-            self.conditions.append(np.array(self.agent.move_conditions(), dtype=float)[rows])
+            if steps is not None:  # else no solve yet: rows without a count are NaN
+                rows.put("solved_joint_steps", row, steps)
+                rows.put("solved_counts", row, counts, counts.dtype)
+        elif self.conditions_mode == "live":
+            rows.put("conditions", row, np.array(self.agent.move_conditions(), dtype=float))
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Every recorded estimate: its env (k,), the estimate (k, m, n), its pose (k, n), its move condition (k,)."""
-        if not self.envs:
-            return np.zeros(0, np.intp), np.zeros((0, 0, 0)), np.zeros((0, 0)), np.zeros(0)
+    def env_arrays(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Env ``index``'s estimates used (k, m, n), their poses (k, n) and move conditions (k,), in step order."""
+        used = self.rows.get("used")
+        if used is None:
+            return np.zeros((0, 0, 0)), np.zeros((0, 0)), np.zeros(0)
+        mine = used[:, index]
         # C order, as the copies of jacobian_estimates() are: the error norms sum in that order.
-        estimates = np.ascontiguousarray(np.concatenate(self.estimates), dtype=float)
-        return np.concatenate(self.envs), estimates, np.concatenate(self.poses), self._conditions()
+        estimates = np.ascontiguousarray(self.rows.get("estimates")[mine, index], dtype=float)
+        return estimates, self.rows.get("poses")[mine, index], self._conditions()[mine, index]
 
     def _conditions(self) -> np.ndarray:
-        pieces = [np.full(part, np.nan) if isinstance(part, int) else part for part in self.conditions]
-        if self.conditions_mode != "deferred":
-            return np.concatenate(pieces).astype(float)
-        from agents.estimators.last_moves import condition_numbers
+        """Every recorded step's move condition of every env (steps, N); NaN where there is none."""
+        if self._all_conditions is not None:
+            return self._all_conditions
+        rows = self.rows
+        values = np.full((rows.length, self.n_envs), np.nan)
+        if self.conditions_mode == "live":
+            values = rows.get("conditions")
+        elif self.conditions_mode == "deferred" and rows.get("solved_counts") is not None:
+            from agents.estimators.last_moves import condition_numbers
 
-        computed = [part for part in pieces if isinstance(part, tuple)]
-        if not computed:
-            return np.concatenate(pieces)
-        steps = np.concatenate([part[0] for part in computed])
-        counts = np.concatenate([part[1] for part in computed])
-        values = np.full(len(counts), np.nan)
-        solved = counts > 0
-        if solved.any():
-            values[solved] = condition_numbers(steps[solved], counts[solved])
-        # Back into the recorded order, the steps before the first solve (NaN) included.
-        ordered, taken = [], 0
-        for part in pieces:
-            if isinstance(part, tuple):
-                ordered.append(values[taken : taken + len(part[1])])
-                taken += len(part[1])
-            else:
-                ordered.append(part)
-        return np.concatenate(ordered)
+            # The used rows with a solve, step by step and env by env: the order of the steps.
+            counts = rows.get("solved_counts")
+            solved = rows.get("used") & (counts > 0)
+            if solved.any():
+                values[solved] = condition_numbers(rows.get("solved_joint_steps")[solved], counts[solved])
+        self._all_conditions = values
+        return values
 
 
 def jacobian_summary(errors: list[float], conditions: list[float]) -> dict[str, float]:
@@ -464,8 +485,7 @@ def run_episode(
     if on_step is not None:
         on_step(observation, info)
     tally = _Tally()
-    estimates = _EstimateLog(agent)
-    only_env = np.zeros(1, dtype=np.intp)
+    estimates = _EstimateLog(agent, 1, _expected_steps(unwrapped))
 
     def joints():
         return unwrapped.joints[None]
@@ -481,7 +501,7 @@ def run_episode(
             break
         predict_time += time.perf_counter() - started
         episode_start = False
-        estimates.record(only_env, joints)
+        estimates.record(None, joints)
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if not np.isfinite(action).all():
             tally.reasons.append(f"non-finite action at step {tally.steps + 1}")
@@ -493,8 +513,21 @@ def run_episode(
         if on_step is not None:
             on_step(observation, info)
         tally.add_step(info["step_clipped"], info["feature_error"], info.get("termination_reason"))
-    _, tally.estimates, tally.poses, tally.move_conditions = estimates.arrays()
-    return tally.result(recorder, unwrapped, runaway_feature_error_px, predict_time, env_time)
+    tally.estimates, tally.poses, tally.move_conditions = estimates.env_arrays(0)
+    return tally.result(_episode_log(recorder), unwrapped, runaway_feature_error_px, predict_time, env_time)
+
+
+def _expected_steps(unwrapped) -> int:
+    """The steps of an episode of the env ``unwrapped`` (its task's length), to preallocate its logs."""
+    return int(getattr(getattr(unwrapped, "task", None), "episode_length", 255)) + 1
+
+
+def _episode_log(recorder, *index):
+    """A recorder's :class:`~vs_gym.metrics.EpisodeLog` (env ``index``'s of a batch's), None without tracking steps."""
+    try:
+        return recorder.log(*index)
+    except ValueError:  # the episode ended before tracking started
+        return None
 
 
 def _rows_in_memory_order(rows: np.ndarray) -> np.ndarray:
@@ -541,17 +574,16 @@ class _Tally:
         if termination_reason is not None:
             self.reasons.append(f"{termination_reason} at step {self.steps}")
 
-    def result(self, recorder, unwrapped, runaway_feature_error_px: float, predict_time: float, env_time: float):
-        """The record of the episode (see :func:`run_episode`)."""
+    def result(self, log, unwrapped, runaway_feature_error_px: float, predict_time: float, env_time: float):
+        """The record of the episode (see :func:`run_episode`) of tracking steps ``log`` (None: it had none)."""
         reasons = list(self.reasons)
         runaway_steps = sum(error > runaway_feature_error_px for error in self.feature_errors)
         if runaway_steps:
             steps_text = "1 step" if runaway_steps == 1 else f"{runaway_steps} steps"
             reasons.append(f"runaway: mean centroid error above {runaway_feature_error_px:g} px in {steps_text}")
-        try:
-            log = recorder.log()
+        if log is not None:
             scores = {**summarize(log), "index_0_noise_free": noise_free_index_0(unwrapped.rig, log)}
-        except ValueError:  # the episode ended before tracking started
+        else:  # the episode ended before tracking started
             scores = {"index_0": math.nan, "index_0_measured": math.nan, "index_1": math.nan, "index_2": math.nan}
             scores["tracking_steps"] = 0
             scores["index_0_noise_free"] = math.nan
@@ -684,6 +716,7 @@ def run_batched_episodes(
     seeds,
     on_step: Callable[[int, dict, dict], None] | None = None,
     runaway_feature_error_px: float = RUNAWAY_FEATURE_ERROR_PX,
+    on_log: Callable[[int, EpisodeLog | None], None] | None = None,
 ) -> list[dict]:
     """Run one episode per seed at once, env ``i`` of the vector ``env`` from ``seeds[i]``, with a batched agent.
 
@@ -707,6 +740,11 @@ def run_batched_episodes(
         info, after the reset and after every step that env ``env_index`` still counts.
     runaway_feature_error_px : float
         Mean centroid error (px) above which a step counts as a runaway step.
+    on_log : callable, optional
+        Called once per env after the episode, as ``on_log(env_index, log)`` with its
+        :class:`~vs_gym.metrics.EpisodeLog` (the joints and reference joints of every tracking
+        step it counted, among others), or None if it counted none: its joint-space path, read
+        from what the episode recorded anyway (cheaper than an ``on_step`` at every step).
 
     Returns
     -------
@@ -723,88 +761,98 @@ def run_batched_episodes(
     seeds = [int(seed) for seed in seeds]
     count = len(seeds)
     single = env.env.unwrapped  # the vector env's single env: its rig, trajectories, references
-    recorder = BatchEpisodeRecorder(count, single.n_trajectories)
-    tallies = [_Tally() for _ in range(count)]
-    # What every step counts, batch-wide (split env by env after the episode): the envs still
-    # counted with their clipped flags and mean centroid errors; the envs whose estimate was
-    # used, with it, the pose it was used at and its move condition.
-    counted, clipped, feature_errors = [], [], []
-    estimates = _EstimateLog(agent)
-    steps = np.zeros(count, dtype=np.int64)
+    capacity = _expected_steps(single)
+    recorder = BatchEpisodeRecorder(count, single.n_trajectories, capacity=capacity)
+    estimates = _EstimateLog(agent, count, capacity)
+    # Every step's clipped flags and mean centroid errors, batch-wide: an env's counted steps are
+    # the first ones (it stops counting for good), so they are split env by env at the end.
+    counts = StepRows(capacity)
+    reasons: list[list[str]] = [[] for _ in range(count)]
+    steps = np.zeros(count, dtype=np.int64)  # per env, the steps it counted (set when it stops)
     predict_time, env_time = np.zeros(count), np.zeros(count)
+    # The times since the running envs last changed, per running env (added to theirs then).
+    shared_predict = shared_env = 0.0
     started = time.perf_counter()
     observation, info = env.reset(seed=seeds)
     env_time += (time.perf_counter() - started) / count
     running = np.ones(count, dtype=bool)
+    n_running, step = count, 0
+    counted = None  # the mask of the envs still counted, None while it is every env (no masks to apply)
     recorder.record(observation, info)
     if on_step is not None:
         for index in range(count):
             on_step(index, observation, info)
-    episode_start = np.ones(count, dtype=bool)
-    while running.any():
+
+    def joints():
+        return env.joints
+
+    def stop(envs: np.ndarray) -> None:
+        """The envs ``envs`` (mask, running) stop counting after ``step`` steps; their times so far are theirs."""
+        nonlocal shared_predict, shared_env, n_running, counted
+        predict_time[running] += shared_predict
+        env_time[running] += shared_env
+        shared_predict = shared_env = 0.0
+        running[envs] = False
+        steps[envs] = step
+        n_running, counted = int(running.sum()), running
+
+    episode_start, not_starting = np.ones(count, dtype=bool), np.zeros(count, dtype=bool)
+    while n_running:
         started = time.perf_counter()
         try:
             actions, _ = agent.predict(observation, episode_start=episode_start, deterministic=True)
         except (np.linalg.LinAlgError, FloatingPointError) as error:
             raise BatchFailed(f"{type(error).__name__}: {error}") from error
-        predict_time[running] += (time.perf_counter() - started) / running.sum()
-        episode_start = np.zeros(count, dtype=bool)
-        estimates.record(np.flatnonzero(running), lambda: env.joints)
+        shared_predict += (time.perf_counter() - started) / n_running
+        episode_start = not_starting
+        estimates.record(counted, joints)
         actions = np.array(actions, dtype=np.float64).reshape(count, -1)
-        for index in np.flatnonzero(running & ~np.isfinite(actions).all(axis=1)):
-            tallies[index].reasons.append(f"non-finite action at step {steps[index] + 1}")
-            running[index] = False
-        if not running.any():
-            break
-        actions[~running] = 0.0  # ends that are no longer counted: any valid action
+        if not np.isfinite(actions).all():
+            failed = running & ~np.isfinite(actions).all(axis=1)
+            for index in np.flatnonzero(failed):
+                reasons[index].append(f"non-finite action at step {step + 1}")
+            if failed.any():
+                stop(failed)
+                if not n_running:
+                    break
+        if counted is not None:
+            actions[~running] = 0.0  # ends that are no longer counted: any valid action
         started = time.perf_counter()
         observation, _, terminated, truncated, info = env.step(actions)
-        env_time[running] += (time.perf_counter() - started) / running.sum()
-        steps += running
-        rows = np.flatnonzero(running)
-        counted.append(rows)
-        clipped.append(np.asarray(info["step_clipped"], dtype=bool)[rows])
-        feature_errors.append(np.asarray(info["feature_error"], dtype=float)[rows])
-        recorder.record(observation, info, running)
+        shared_env += (time.perf_counter() - started) / n_running
+        step += 1
+        row = counts.add_row()
+        counts.put("clipped", row, info["step_clipped"], bool)
+        counts.put("feature_error", row, info["feature_error"])
+        recorder.record(observation, info, counted)
         if on_step is not None:
-            for index in rows:
+            for index in np.flatnonzero(running):
                 on_step(index, observation, info)
         has_reason = info.get("_termination_reason")
         if has_reason is not None:
             for index in np.flatnonzero(running & has_reason):
-                tallies[index].reasons.append(f"{info['termination_reason'][index]} at step {steps[index]}")
-        running &= ~(np.asarray(terminated) | np.asarray(truncated))
-    _split_by_env(tallies, counted, clipped, feature_errors, estimates)
-    return [
-        tally.result(_EnvLog(recorder, index), single, runaway_feature_error_px, float(predict), float(stepping))
-        for index, (tally, predict, stepping) in enumerate(zip(tallies, predict_time, env_time, strict=True))
-    ]
-
-
-def _split_by_env(tallies, counted, clipped, feature_errors, estimates: _EstimateLog) -> None:
-    """Fill each env's tally from what the steps of a batch counted (see :func:`run_batched_episodes`)."""
-    if counted:
-        envs, clipped, feature_errors = (np.concatenate(values) for values in (counted, clipped, feature_errors))
-        for index, tally in enumerate(tallies):
-            mine = envs == index
-            tally.steps = int(mine.sum())
-            tally.clipped_steps = int(clipped[mine].sum())
-            tally.feature_errors = feature_errors[mine].tolist()
-    if estimates.envs:
-        envs, used, poses, conditions = estimates.arrays()
-        for index, tally in enumerate(tallies):
-            mine = envs == index
-            tally.estimates, tally.poses, tally.move_conditions = used[mine], poses[mine], conditions[mine]
-
-
-class _EnvLog:
-    """One env's view of a :class:`~vs_gym.metrics.BatchEpisodeRecorder`, as :meth:`_Tally.result` reads a recorder."""
-
-    def __init__(self, recorder, index: int):
-        self.recorder, self.index = recorder, index
-
-    def log(self):
-        return self.recorder.log(self.index)
+                reasons[index].append(f"{info['termination_reason'][index]} at step {step}")
+        ended = np.logical_or(terminated, truncated)
+        if ended.any():
+            ended &= running
+            if ended.any():
+                stop(ended)
+    records = []
+    for index in range(count):
+        tally = _Tally()
+        tally.reasons = reasons[index]
+        tally.steps = int(steps[index])
+        if tally.steps:
+            tally.clipped_steps = int(counts.get("clipped")[: tally.steps, index].sum())
+            tally.feature_errors = counts.get("feature_error")[: tally.steps, index].tolist()
+        tally.estimates, tally.poses, tally.move_conditions = estimates.env_arrays(index)
+        log = _episode_log(recorder, index)
+        if on_log is not None:
+            on_log(index, log)
+        records.append(
+            tally.result(log, single, runaway_feature_error_px, float(predict_time[index]), float(env_time[index]))
+        )
+    return records
 
 
 def check_law(law: str) -> str:
