@@ -12,6 +12,7 @@ import scipy.optimize
 
 import agents
 import vs_gym  # noqa: F401  (registers the environments)
+from agents import history as history_module
 from agents.estimators import (
     BroydenEstimator,
     FundamentalMatrixEstimator,
@@ -23,7 +24,17 @@ from agents.estimators import (
 from agents.estimators.base import MIN_JOINT_STEP
 from agents.estimators.fundmat import EpipolarProblem
 from agents.history import MoveHistory, first_of_stable_sort
-from agents.linalg import all_finite, einsum, safe_solve, stacked_singular_values, stacked_solve, stacked_svd
+from agents.linalg import (
+    all_finite,
+    all_true,
+    any_true,
+    batched_safe_solve,
+    einsum,
+    safe_solve,
+    stacked_singular_values,
+    stacked_solve,
+    stacked_svd,
+)
 
 M, N = 20, 3  # five points, three joints
 
@@ -84,6 +95,40 @@ def test_all_finite_is_isfinite_all_and_never_warns():
     assert not all_finite(np.array([1e200]))
 
 
+def test_any_true_and_all_true_are_any_and_all():
+    rng = np.random.default_rng(13)
+    for shape in [(0,), (1,), (2,), (5, 3), (2, 4, 3)]:
+        for _ in range(20):
+            mask = rng.random(shape) < rng.choice([0.0, 0.5, 1.0])
+            assert any_true(mask) == bool(mask.any()) and all_true(mask) == bool(mask.all())
+            values = np.where(mask, rng.choice([np.nan, 1.0, -2.0]), 0.0)  # nonzero counts, as for any and all
+            assert any_true(values) == bool(values.any()) and all_true(values) == bool(values.all())
+
+
+def test_batched_safe_solve_is_the_pseudo_inverse_and_each_system_alone():
+    """Each system of a batch against numpy.linalg.pinv, and to the bit against itself solved alone,
+    whichever path the batch takes: all finite, a non-finite system, entries whose squares overflow."""
+    rng = np.random.default_rng(14)
+    matrices, rhs, prior = rng.normal(size=(4, 10, 3)), rng.normal(size=(4, 10, 2)), rng.normal(size=(4, 3, 2))
+    matrices[1] *= 2.0**530  # finite, but its sum of squares overflows: the per-system path
+    matrices[2, 3, 1] = np.nan  # not finite: NaN, the others unaffected
+    matrices[3] = 0.0  # zero: the prior, or NaN without one
+    for with_prior in (False, True):
+        given = prior if with_prior else None
+        solution = batched_safe_solve(matrices, rhs, prior=given)
+        for env in range(4):
+            alone = batched_safe_solve(
+                matrices[env : env + 1], rhs[env : env + 1], prior=None if given is None else given[env : env + 1]
+            )
+            np.testing.assert_array_equal(solution[env], alone[0])
+        for env in (0, 1):
+            np.testing.assert_allclose(
+                solution[env], np.linalg.pinv(matrices[env]) @ rhs[env], rtol=1e-9, atol=1e-12 if with_prior else 0.0
+            )
+        assert np.isnan(solution[2]).all()
+        np.testing.assert_array_equal(solution[3], prior[3] if with_prior else np.full((3, 2), np.nan))
+
+
 def test_safe_solve_keeps_prior_in_undetermined_directions():
     rng = np.random.default_rng(3)
     truth = rng.normal(size=(N, 4))
@@ -142,6 +187,33 @@ def test_first_of_stable_sort_is_the_head_of_a_stable_argsort(rows):
         np.testing.assert_array_equal(first_of_stable_sort(keys, count), expected)
 
 
+@pytest.mark.parametrize("rows", [1, 3])
+def test_first_of_stable_sort_with_a_probe_is_the_head_of_a_stable_argsort(rows):
+    """Whatever the probe (the answer, near it, random, repeated or out-of-range columns), the same selection."""
+    rng = np.random.default_rng(20 + rows)
+    used = 0
+    for trial in range(600):
+        width, count = int(rng.integers(20, 300)), int(rng.integers(1, 12))
+        if trial % 2:
+            keys = rng.integers(0, 40, size=(rows, width)).astype(float)  # ties
+            keys[rng.random((rows, width)) < 0.1] = rng.choice([np.inf, -np.inf])
+        else:
+            keys = -rng.random((rows, width))
+        expected = np.argsort(keys, axis=1, kind="stable")[:, :count]
+        kind = trial % 4
+        if kind == 0:  # the answer itself
+            probe = expected.copy()
+        elif kind == 1:  # the answer with a few columns replaced
+            probe = np.where(rng.random(expected.shape) < 0.3, rng.integers(0, width, expected.shape), expected)
+        elif kind == 2:  # anything, repeated columns included
+            probe = rng.integers(0, width, size=(rows, count))
+        else:  # out of range, as -1 for missing moves
+            probe = np.where(rng.random(expected.shape) < 0.5, -1, expected + width)
+        used += history_module._first_below_probe(keys, count, probe) is not None
+        np.testing.assert_array_equal(first_of_stable_sort(keys, count, probe), expected)
+    assert used > 100  # the probe path was taken, not only the partition
+
+
 def test_most_reliable_read_from_the_buffer_is_the_selection_over_gathered_moves():
     """Reliabilities read from the buffer select what the general path (gather the candidates, sort) selects."""
     rng = np.random.default_rng(5)
@@ -167,6 +239,26 @@ def test_most_reliable_read_from_the_buffer_is_the_selection_over_gathered_moves
                 np.testing.assert_array_equal(selected, expected)
                 if envs is not None and list(envs) == [0]:
                     np.testing.assert_array_equal(single.most_reliable(count, current[:1], among_last), expected)
+
+
+def test_most_reliable_along_a_slow_path_is_the_stable_sort_of_every_move():
+    """Joints that move little from step to step (the last choice a good probe): the selection of a stable sort."""
+    rng = np.random.default_rng(6)
+    history = MoveHistory()
+    history.resize(2)
+    joints = np.zeros((2, N))
+    for step in range(400):
+        after = joints + rng.normal(0.0, 0.3, size=(2, N))
+        history.add(Move.between(joints, rng.normal(size=(2, M)), after, rng.normal(size=(2, M))))
+        joints = after
+        if step < 10:  # fewer moves than the selection: padded, as tested above
+            continue
+        envs = None if step % 5 else np.array([1])
+        rows = slice(None) if envs is None else envs
+        candidates = history._all(envs)
+        reliability = np.where(candidates >= 0, history.reliability(joints[rows], candidates, envs), -np.inf)
+        expected = np.take_along_axis(candidates, np.argsort(-reliability, axis=1, kind="stable")[:, :10], axis=1)
+        np.testing.assert_array_equal(history.most_reliable(10, joints[rows], envs=envs), expected)
 
 
 def test_history_grows_beyond_its_initial_capacity():
