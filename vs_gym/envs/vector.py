@@ -303,7 +303,10 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         np.maximum(target, self._lower, out=observed)
         np.minimum(observed, self._upper, out=observed)
         np.not_equal(observed, target, out=flags[1, :, :3])
-        step_clipped, at_joint_limit = np.not_equal(flag_words, 0)
+        # (Rows by index, not by unpacking: unpacking an array looks for a third row, whose
+        # IndexError costs more than the two rows.)
+        joint_flags = np.not_equal(flag_words, 0)
+        step_clipped, at_joint_limit = joint_flags[0], joint_flags[1]
         np.subtract(observed, previous, out=vectors[1])
         if any_resetting:
             observed[resetting] = previous[resetting]
@@ -318,7 +321,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         detected, features, visible = self._measure(self._envs)
         if self._common_step is not None:
             row = min(self._common_step, self._last_row)
-            desired, desired_detected = self._desired_pairs[row].copy()
+            pair = self._desired_pairs[row].copy()
+            desired, desired_detected = pair[0], pair[1]
             vectors[2] = self._desired_joints[row]
         else:
             rows = np.minimum(self._step_index, self._last_row)
@@ -464,7 +468,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
                 errors = self._pixel_errors[row]
             else:
                 errors = np.stack((self._pixel_errors[rows, 0, indices], self._pixel_errors[rows, 1, indices]))
-            detected, features = np.add(projected, errors)
+            both = np.add(projected, errors)
+            detected, features = both[0], both[1]
             if rows is None and self._rows_surely_visible[row]:
                 return detected, features, None
             surely = self._surely_visible[row] if rows is None else self._surely_visible[rows, indices]
