@@ -70,11 +70,12 @@ def feature_errors(desired: np.ndarray, features: np.ndarray, inverse_dot_count:
     The distances are laid out one dot per row, ``(m / 2, N)``, so that one reduction over
     the dots adds them left to right (numpy reduces an outer axis element by element in
     order; a test checks the bits against :func:`feature_error` for batches of 1 to many).
+    They are transposed there by one copy of the squared distances (adding straight into a
+    transposed array writes one element per env and dot: several times slower for many envs).
     """
     difference = np.subtract(desired, features)
     np.multiply(difference, difference, out=difference)
-    distances = np.empty((difference.shape[1] // 2, len(difference)))
-    np.add(difference[:, 0::2], difference[:, 1::2], out=distances.T)
+    distances = np.add(difference[:, 0::2], difference[:, 1::2]).T.copy()
     np.sqrt(distances, out=distances)
     if len(difference) < 2:
         # A single row is one contiguous run, which numpy would sum pairwise: add in order.

@@ -128,7 +128,12 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._m = m
         self._envs = np.arange(n)
         self._q = np.zeros((n, 3))
-        self._lower, self._upper = self.rig.stage.lower_array, self.rig.stage.upper_array
+        # The bounds of a step's arithmetic, one row per env: an operation on two (N, 3) arrays
+        # runs numpy's contiguous loop, where a (3,) row broadcast loops three values per env.
+        stage = self.rig.stage
+        self._command_bounds = np.full((n, 3), -1.0), np.full((n, 3), 1.0)
+        self._joint_bounds = np.tile(stage.lower_array, (n, 1)), np.tile(stage.upper_array, (n, 1))
+        self._step_limits = np.tile(self.joint_step_limit, (n, 1))
         self._step_index = np.zeros(n, dtype=np.int64)
         # Per-episode arrays are stored row (reference or drawn measurement) first, env second,
         # so that a step of envs in step reads one contiguous block instead of N scattered rows;
@@ -278,8 +283,9 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         any_resetting = self._any_autoreset
         resetting = self._autoreset
         # np.clip's values, through the two ufuncs (np.clip's Python layer costs more than both).
-        clipped = np.maximum(commands, -1.0)
-        np.minimum(clipped, 1.0, out=clipped)
+        low, high = self._command_bounds
+        clipped = np.maximum(commands, low)
+        np.minimum(clipped, high, out=clipped)
         flags, flag_words = self._joint_flags, self._joint_flag_words
         np.not_equal(clipped, commands, out=flags[0, :, :3])
         # A non-finite command is one that clipping changes (inf to 1, NaN != NaN): the full
@@ -294,14 +300,15 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             clipped = applied
         previous = self._q
         target = clipped
-        target *= self.joint_step_limit
+        target *= self._step_limits
         target += previous
         # The pose, the move and the reference joints in one fresh array, as the single env's:
         # the observation's joints and the info's move and desired_joints view it.
         vectors = np.empty((3, n, 3))
         observed = vectors[0]
-        np.maximum(target, self._lower, out=observed)
-        np.minimum(observed, self._upper, out=observed)
+        lower, upper = self._joint_bounds
+        np.maximum(target, lower, out=observed)
+        np.minimum(observed, upper, out=observed)
         np.not_equal(observed, target, out=flags[1, :, :3])
         # (Rows by index, not by unpacking: unpacking an array looks for a third row, whose
         # IndexError costs more than the two rows.)
