@@ -6,9 +6,10 @@ Each agent of :func:`agents.available` (FIXED and ORACLE included) tracks a shor
 the 95th percentile are taken over the calls made after the move history holds at least ten
 moves (steady state: FUNDMAT and 10+REL solve over ten moves).
 
-Batched columns: the same agent drives the native vector env of N envs (``gym.make_vec``, N = 64
-by default, ``--batch``) as one batch, its context built from the vector env; each batched
-``predict`` is timed and divided by N: the cost per env and step (median and 95th percentile).
+Batched columns: the same agent drives the native vector env of N envs (``gym.make_vec``, ``--batch``;
+by default N = 2, the batch of a one-seed ``vs-gym compare`` cell (noise 0 and 0.5 px), and N = 40,
+a 20-seed cell's) as one batch, its context built from the vector env; each batched ``predict`` is
+timed and divided by N: the cost per env and step (median and 95th percentile).
 
 The reference is one 20 x 3 pseudo-inverse (``numpy.linalg.pinv``, median of 2,000), timed in
 the same run, so the ratios can be compared across machines and loads. On a shared machine the
@@ -19,7 +20,7 @@ adds time. The load average is printed at the start and at the end.
 Goals (single env, median): FUNDMAT, MCKF and the robust estimators at most 2 ms per step, every
 other agent at most 100 us.
 
-Run: ``PYTHONPATH=. python benchmarks/agent_speed.py [--trajectories 5] [--batch 64] [--rounds 3]``.
+Run: ``PYTHONPATH=. python benchmarks/agent_speed.py [--trajectories 5] [--batch 2 40] [--rounds 3]``.
 """
 
 from __future__ import annotations
@@ -101,7 +102,7 @@ def load_average() -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trajectories", type=int, default=5, help="trajectories per run (30 steps each)")
-    parser.add_argument("--batch", type=int, nargs="*", default=[64], help="batch sizes of the batched columns")
+    parser.add_argument("--batch", type=int, nargs="*", default=[2, 40], help="batch sizes of the batched columns")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds; each figure is the best of them")
     parser.add_argument("--agents", default=",".join(agents.available()), help="comma-separated agent specs")
     args = parser.parse_args()

@@ -202,9 +202,10 @@ class FundamentalMatrixEstimator(LastMovesEstimator):
         else:
             start = linear
         fundamental = self.fundamental_matrix
-        if fundamental.ndim == 3:  # one F per env: those of the envs solved for
+        if fundamental.ndim == 3:  # one F per env: those of the envs solved for (all of them: as it is)
             check_env_count("fundamental_matrix", fundamental, self.n_envs, item_ndim=2)
-            fundamental = fundamental[rows]
+            if envs is not None or usable is not True:
+                fundamental = fundamental[rows]
         if self.epipolar_moves == "selected":
             epipolar_joint_steps = joint_steps
         else:
