@@ -291,7 +291,8 @@ class MoveHistory(BatchState):
             The envs (None: all).
         """
         sizes = self.rows("sizes", envs)
-        if among_last is None or len(sizes) == 1:
+        # Every env with as many moves: the candidates are one block of columns for all of them.
+        if among_last is None or (len(sizes) > 0 and np.count_nonzero(sizes != sizes[0]) == 0):
             return self._most_reliable_in_buffer(count, joints, among_last, sizes, envs)
         candidates = self.last(among_last, envs)
         if candidates.shape[1] < count:  # always `count` columns: the same system shape in any batch
@@ -305,7 +306,8 @@ class MoveHistory(BatchState):
         """:meth:`most_reliable` with the reliabilities read from the buffer in place.
 
         The candidates are a block of consecutive columns of the buffer: every stored move
-        (``among_last`` None, any batch), or one env's ``among_last`` most recent moves. So
+        (``among_last`` None, any batch), or the ``among_last`` most recent moves of envs that
+        all have as many moves. So
         nothing is gathered: Factor1 and the mid points are views of the buffer (the same
         values, and the same arithmetic, as :meth:`reliability` of gathered moves), and a
         move's index is its column.
@@ -315,7 +317,7 @@ class MoveHistory(BatchState):
             joints = joints[None]
         if among_last is None:
             start, stop = 0, len(self)
-        else:  # one env
+        else:  # envs with as many moves each
             stop = int(sizes[0])
             start = max(stop - among_last, 0)
         if stop == start:
