@@ -42,8 +42,10 @@ def test_compare_batched_gives_the_records_of_single_episodes(monkeypatch, tmp_p
     config = CompareConfig(
         agents=("RLS", "ORACLE", "10LASTW", "FUNDMAT"), points=(3,), noise=("0.5",), seeds=4, trajectories=2
     )
-    units = plan_units(config.tasks())
+    units = plan_units(config.tasks(), workers=2)
     assert sorted(len(unit) for unit in units) == [4, 4, 4, 4]  # FUNDMAT too, with each seed's F
+    # In one process, every agent in one batched episode (each on its own envs).
+    assert [len(unit) for unit in plan_units(config.tasks())] == [16]
     monkeypatch.setattr(comparison, "BATCHED_SWEEPS", False)
     single = compare(config, jobs=1)
     monkeypatch.setattr(comparison, "BATCHED_SWEEPS", True)
@@ -134,7 +136,8 @@ def test_runs_failing_mid_episode_end_alone_with_the_single_paths_reasons():
 
 @needs_batches
 def test_an_interrupted_batched_sweep_keeps_its_finished_batches(monkeypatch, tmp_path):
-    config = CompareConfig(agents=("RLS", "ORACLE"), points=(2,), noise=("0",), seeds=3, trajectories=1)
+    # In one process: one batched episode per point count, both agents in it.
+    config = CompareConfig(agents=("RLS", "ORACLE"), points=(2, 3), noise=("0",), seeds=3, trajectories=1)
     original, batches = harness.run_batched_episodes, []
 
     def interrupted_second(env, agent, seeds, **kwargs):
@@ -146,11 +149,11 @@ def test_an_interrupted_batched_sweep_keeps_its_finished_batches(monkeypatch, tm
     monkeypatch.setattr(harness, "run_batched_episodes", interrupted_second)
     with pytest.raises(KeyboardInterrupt):
         compare(config, out=tmp_path, jobs=1, figures=False)
-    assert batches == [[0, 1, 2]]
-    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 3  # the first cell's runs, one each
+    assert batches == [[0, 1, 2, 0, 1, 2]]
+    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 6  # the first point count's runs, one each
     monkeypatch.setattr(harness, "run_batched_episodes", original)
     compare(config, out=tmp_path, jobs=1, figures=False)
-    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 6
+    assert len((tmp_path / "runs.jsonl").read_text().splitlines()) == 12
 
 
 class Recording:
@@ -333,7 +336,7 @@ def test_every_noise_level_of_an_agent_runs_in_one_batch_with_the_records_of_sin
     ORACLE the privileged channel of every env."""
     noise = ("0", "0.5", "contaminated(outlier=5,p=0.05)")
     config = CompareConfig(agents=("KALMAN", "FUNDMAT", "ORACLE"), points=(3,), noise=noise, seeds=2, trajectories=2)
-    units = plan_units(config.tasks())
+    units = plan_units(config.tasks(), workers=2)
     assert len(units) == 3 and all(sorted({task.noise for task in unit}) == sorted(config.noise) for unit in units)
     assert all(len(unit) == 6 for unit in units)
     batched = compare(config, jobs=1)
@@ -405,3 +408,65 @@ def test_a_run_of_a_batch_ending_before_its_first_step_gets_the_single_runs_reco
     assert_same_records(batched, single)
     assert batched[1]["steps"] == 0 and batched[1]["failure_reason"] == "non-finite action at step 1"
     assert math.isnan(batched[1]["index_0"]) and batched[0]["completed"]
+
+
+class RaisingAt:
+    """An agent that raises ``LinAlgError`` at its ``step``-th ``predict`` (a numerical failure of a batched agent)."""
+
+    def __init__(self, agent, step):
+        self.agent, self.step, self.calls = agent, step, 0
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        self.calls += 1
+        if self.calls == self.step:
+            raise np.linalg.LinAlgError("singular by design")
+        return self.agent.predict(observation, state, episode_start, deterministic)
+
+
+@needs_batches
+def test_agents_sharing_a_batch_get_their_own_records_and_one_that_raises_stops_alone():
+    """Two agents on one vector env (each its slice, ORACLE's channels its own rows) against separate batches."""
+    seeds, noise = [1, 2, 1, 2], ["0", "0", "0.5", "0.5"]
+    vector = harness.make_vector_env(4, 3, noise, n_trajectories=2)
+    singles = {level: harness.make_env(3, level, n_trajectories=2) for level in ("0", "0.5")}
+    drivers = []
+    for name, envs in (("ORACLE", slice(0, 2)), ("KALMAN", slice(2, 4))):
+        runs = [(singles[noise[index]], seeds[index]) for index in range(4)[envs]]
+        context = harness.batch_context(vector, runs, privileged=harness.is_privileged(name), envs=envs)
+        drivers.append((harness.make_agent(name, vector, context=context), envs))
+    shared = harness.run_batched_episodes(vector, drivers, seeds)
+    alone = []
+    for name, envs in (("ORACLE", slice(0, 2)), ("KALMAN", slice(2, 4))):
+        own = harness.make_vector_env(2, 3, noise[envs], n_trajectories=2)
+        agent = harness.make_agent(name, own, seed=seeds[envs])
+        alone += harness.run_batched_episodes(own, agent, seeds[envs])
+    assert_same_records(shared, alone)
+    # KALMAN raising at step 30: its envs stop there, ORACLE's run on to the same records.
+    vector = harness.make_vector_env(4, 3, noise, n_trajectories=2)
+    drivers = [
+        (
+            harness.make_agent(
+                "ORACLE",
+                vector,
+                context=harness.batch_context(
+                    vector, [(singles["0"], 1), (singles["0"], 2)], privileged=True, envs=slice(0, 2)
+                ),
+            ),
+            slice(0, 2),
+        ),
+        (
+            RaisingAt(
+                harness.make_agent(
+                    "KALMAN",
+                    vector,
+                    context=harness.batch_context(vector, [(singles["0.5"], 1), (singles["0.5"], 2)], envs=slice(2, 4)),
+                ),
+                30,
+            ),
+            slice(2, 4),
+        ),
+    ]
+    with pytest.raises(harness.BatchFailed, match="singular by design") as failure:
+        harness.run_batched_episodes(vector, drivers, seeds)
+    assert failure.value.records[2:] == [None, None]
+    assert_same_records(failure.value.records[:2], alone[:2])

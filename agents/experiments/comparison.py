@@ -513,6 +513,11 @@ def run_task(task: Task) -> tuple[dict, dict | None]:
 #: Most runs of one batched episode: larger batches gain little and leave fewer units to share out.
 MAX_BATCH = 32
 
+#: Batched units of different agents at one point count are merged (their agents then share one
+#: vector env, :func:`run_batch`) only down to this many units per worker: fewer would leave
+#: workers idle at the end.
+UNITS_PER_WORKER = 2
+
 #: Rough cost of a run of an agent, relative to one of a plain estimator (RLS, BROYDEN, FIXED),
 #: by the class of its estimator (the first that matches); from the per-agent column of
 #: ``benchmarks/compare_speed.py``. It only orders the units (:func:`plan_units`), so a stale
@@ -536,9 +541,9 @@ def relative_run_cost(spec: str) -> float:
 
 
 def unit_cost(unit: tuple[Task, ...]) -> float:
-    """The rough cost of a unit of :func:`plan_units` (relative run cost x runs x trajectories)."""
-    first = unit[0]
-    return relative_run_cost(first.agent) * len(unit) * first.config.trajectories
+    """The rough cost of a unit of :func:`plan_units` (the sum of its runs' relative costs x trajectories)."""
+    costs = {agent: relative_run_cost(agent) for agent in {task.agent for task in unit}}
+    return sum(costs[task.agent] for task in unit) * unit[0].config.trajectories
 
 
 def _chunks(group: list[Task], size: int) -> list[tuple[Task, ...]]:
@@ -548,15 +553,38 @@ def _chunks(group: list[Task], size: int) -> list[tuple[Task, ...]]:
     return [tuple(group[start:stop]) for start, stop in zip(bounds, bounds[1:], strict=False)]
 
 
-def plan_units(tasks: list[Task], batched: bool = True) -> list[tuple[Task, ...]]:
-    """The units of work of ``tasks``, longest first: a batch of runs of one agent and point count, or one run.
+def _merged(chunks: list[tuple[Task, ...]], parts: int) -> list[tuple[Task, ...]]:
+    """Chunks of one point count (one agent each) merged into about ``parts`` units of similar cost, each of at
+    most :data:`MAX_BATCH` runs, its chunks in their order (most costly first into the cheapest unit with room)."""
+    bins: list[list[int]] = [[] for _ in range(min(parts, len(chunks)))]
+    sizes, costs = [0] * len(bins), [0.0] * len(bins)
+    for position in sorted(range(len(chunks)), key=lambda position: -unit_cost(chunks[position])):
+        chunk = chunks[position]
+        room = [index for index in range(len(bins)) if sizes[index] + len(chunk) <= MAX_BATCH or not bins[index]]
+        if not room:
+            bins.append([])
+            sizes.append(0)
+            costs.append(0.0)
+            room = [len(bins) - 1]
+        target = min(room, key=lambda index: costs[index])
+        bins[target].append(position)
+        sizes[target] += len(chunk)
+        costs[target] += unit_cost(chunk)
+    return [tuple(task for position in sorted(chosen) for task in chunks[position]) for chosen in bins if chosen]
+
+
+def plan_units(tasks: list[Task], batched: bool = True, workers: int = 1) -> list[tuple[Task, ...]]:
+    """The units of work of ``tasks``, longest first: a batch of runs at one point count, or one run.
 
     The runs of one agent at one point count (the same identity but for the noise model and
-    the seed: every seed at every noise level) form one unit when the agent supports batched
-    episodes (:func:`agents.experiments.harness.supports_batch`), split into equal units of at
+    the seed: every seed at every noise level) are batched when the agent supports batched
+    episodes (:func:`agents.experiments.harness.supports_batch`), split into equal chunks of at
     most :data:`MAX_BATCH` runs, in the order of ``tasks`` (noise level by noise level); every
-    other run is a unit of its own. A partly finished comparison passes only its missing runs,
-    so only they are run.
+    other run is a unit of its own. The chunks of different agents at one point count are then
+    merged into units of at most :data:`MAX_BATCH` runs (one vector env for several agents,
+    each on its own runs: :func:`run_batch`): into one unit per point count for one worker, else
+    down to about :data:`UNITS_PER_WORKER` units per worker of ``workers``. A partly finished
+    comparison passes only its missing runs, so only they are run.
 
     The units are ordered by their estimated cost (:func:`unit_cost`), longest first, so that
     workers taking them in turn end together (the longest-processing-time rule); among units of
@@ -568,11 +596,16 @@ def plan_units(tasks: list[Task], batched: bool = True) -> list[tuple[Task, ...]
         key = task.key
         groups.setdefault(key[:2] + key[4:], []).append(task)  # the identity but for the noise and seed
     units: list[tuple[Task, ...]] = []
-    for group in groups.values():
-        if batched and len(group) > 1 and harness.supports_batch(group[0].agent, group[0].config.law):
-            units += _chunks(group, MAX_BATCH)
+    cells: dict[tuple, list[tuple[Task, ...]]] = {}  # batched chunks by the identity but for agent, noise, seed
+    for key, group in groups.items():
+        if batched and harness.supports_batch(group[0].agent, group[0].config.law):
+            cells.setdefault(key[1:], []).extend(_chunks(group, MAX_BATCH))
         else:
             units += [(task,) for task in group]
+    if cells:
+        parts = 1 if workers <= 1 else -(-UNITS_PER_WORKER * workers // len(cells))
+        for chunks in cells.values():
+            units += _merged(chunks, parts)
     order = {task.key: position for position, task in enumerate(tasks)}
     return sorted(units, key=lambda unit: (-unit_cost(unit), not any(t.keep_path for t in unit), order[unit[0].key]))
 
@@ -592,15 +625,18 @@ def _run_unit_with_imports(unit: tuple[Task, ...], imports: tuple[str, ...]) -> 
 
 
 def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
-    """Run the tasks of one agent at one point count (seeds, noise levels) as one batched episode.
+    """Run the tasks of one point count (agents, seeds, noise levels) as one batched episode.
 
     The native vector env steps one env per task, each with its task's seed and noise model,
-    and one batched agent acts on all of them
-    (:func:`agents.experiments.harness.run_batched_episodes`); each env's measured values
-    (weak calibration, noise at rest) are those of its task run alone
+    and one batched agent per agent acts on its tasks' envs (the tasks of an agent are
+    consecutive; :func:`agents.experiments.harness.run_batched_episodes`); each env's measured
+    values (weak calibration, noise at rest) are those of its task run alone
     (:func:`agents.experiments.harness.batch_context`), so each task gets the record and path
-    that :func:`run_task` gives it. If the batched agent raises a numerical error, every task
-    is run alone instead, so that the failing runs fail as they do alone.
+    that :func:`run_task` gives it. If a batched agent raises a numerical error, each of its
+    tasks is run alone instead, so that the failing runs fail as they do alone.
+
+    A record's ``wall_time_s`` is its run's predict and env times plus an even share of the
+    rest of the batch's time (building the envs and agents, the harness, the scores).
     """
     started = time.perf_counter()
     first = tasks[0]
@@ -618,12 +654,16 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
     # One single env per noise model, on which each run's context is measured as when it runs alone.
     singles = {noise: harness.make_env(first.points, noise, *env_settings, **config.env_options()) for noise in noises}
     try:
-        context = harness.batch_context(
-            env,
-            [(singles[task.noise], task.seed) for task in tasks],
-            privileged=harness.is_privileged(first.agent, config.law),
-        )
-        agent = harness.make_agent(first.agent, env, law=config.law, context=context)
+        drivers = []
+        for envs in _agent_slices(tasks):
+            name = tasks[envs.start].agent
+            context = harness.batch_context(
+                env,
+                [(singles[task.noise], task.seed) for task in tasks[envs]],
+                privileged=harness.is_privileged(name, config.law),
+                envs=None if len(tasks[envs]) == len(tasks) else envs,
+            )
+            drivers.append((harness.make_agent(name, env, law=config.law, context=context), envs))
         kept = {index for index, task in enumerate(tasks) if task.keep_path}
         joints, references = {}, {}
 
@@ -636,25 +676,40 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
         try:
             results = harness.run_batched_episodes(
                 env,
-                agent,
+                drivers[0][0] if len(drivers) == 1 else drivers,
                 seeds,
                 runaway_feature_error_px=config.runaway_feature_error_px,
                 on_log=keep if kept else None,
             )
-        except harness.BatchFailed:
-            return [run_task(task) for task in tasks]
+        except harness.BatchFailed as failure:
+            results = failure.records
         stage = env.env.unwrapped.rig.stage
     finally:
         env.close()
         for single in singles.values():
             single.close()
-    wall = (time.perf_counter() - started) / len(tasks)
+    batched = [result for result in results if result is not None]
+    spent = sum(result["predict_time_s"] + result["env_time_s"] for result in batched)
+    rest = (time.perf_counter() - started - spent) / max(len(batched), 1)
     finished = []
     for index, (task, result) in enumerate(zip(tasks, results, strict=True)):
-        record = {**task.identity, **result, "wall_time_s": wall}
+        if result is None:  # its agent raised in the batch: run alone, it fails (or not) as it does alone
+            finished.append(run_task(task))
+            continue
+        record = {**task.identity, **result, "wall_time_s": result["predict_time_s"] + result["env_time_s"] + rest}
         path = _path(task, stage, joints[index], references[index]) if index in kept else None
         finished.append((record, path))
     return finished
+
+
+def _agent_slices(tasks: tuple[Task, ...]) -> list[slice]:
+    """The slices of ``tasks`` of one agent each (consecutive tasks of the same agent)."""
+    slices, start = [], 0
+    for index in range(1, len(tasks) + 1):
+        if index == len(tasks) or tasks[index].agent != tasks[start].agent:
+            slices.append(slice(start, index))
+            start = index
+    return slices
 
 
 def _path(task: Task, stage, joints: list, references: list) -> dict:
@@ -926,7 +981,7 @@ def compare(
             results[task.key] = record
             progress.update(task.label)
 
-    units = plan_units(todo, batched=BATCHED_SWEEPS)
+    units = plan_units(todo, batched=BATCHED_SWEEPS, workers=jobs)
     in_process = backend != "ray" and (jobs == 1 or len(units) <= 1)
     # Runs in other processes leave this one idle: it draws the figures meanwhile.
     drawer = None

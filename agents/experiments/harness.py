@@ -609,7 +609,15 @@ SEED_FREE_CONTEXT_FIELDS = frozenset({"joint_step_limit", "n_features", "jacobia
 
 
 class BatchFailed(RuntimeError):
-    """A batched agent raised a numerical error: which env caused it is not known (rerun singly)."""
+    """A batched agent raised a numerical error: which of its envs caused it is not known (rerun them singly).
+
+    ``records`` holds the batched episode's records, None for every env of an agent that
+    raised: the envs of the other agents of the batch ran on to their end.
+    """
+
+    def __init__(self, message: str, records: list[dict | None] | None = None):
+        super().__init__(message)
+        self.records = records
 
 
 def vector_env_available() -> bool:
@@ -678,7 +686,7 @@ def make_vector_env(
     )
 
 
-def batch_context(vector_env, runs, privileged: bool = False):
+def batch_context(vector_env, runs, privileged: bool = False, envs: slice | None = None):
     """The context of a batch of runs on a native vector env: each env's measured values those of its own run.
 
     Parameters
@@ -693,6 +701,10 @@ def batch_context(vector_env, runs, privileged: bool = False):
     privileged : bool
         Bind the ground-truth channels to ``vector_env`` (its ``true_jacobian`` and
         ``future_desired``, one row per env): for privileged agents and laws only.
+    envs : slice, optional
+        The envs of ``vector_env`` that the runs are, when they are only some of its envs (the
+        agent drives these, other agents the others: :func:`run_batched_episodes`); the
+        ground-truth channels then give their rows only. Default: every env.
 
     Returns
     -------
@@ -704,10 +716,59 @@ def batch_context(vector_env, runs, privileged: bool = False):
     if privileged:
         unwrapped = vector_env.unwrapped
         channels = {
-            "jacobian_source": getattr(unwrapped, "true_jacobian", None),
-            "reference_source": getattr(unwrapped, "future_desired", None),
+            "jacobian_source": _rows_of(getattr(unwrapped, "true_jacobian", None), envs),
+            "reference_source": _rows_of(getattr(unwrapped, "future_desired", None), envs),
         }
     return agents.AgentContext.stack(contexts, **channels)
+
+
+def _rows_of(channel, envs: slice | None):
+    """A privileged channel of a vector env (a method giving one row per env) restricted to the rows ``envs``."""
+    if channel is None or envs is None:
+        return channel
+
+    def rows(*args, **kwargs):
+        return channel(*args, **kwargs)[envs]
+
+    return rows
+
+
+class _Driver:
+    """One batched agent of a batched episode, the envs it drives (a slice of the vector env's) and what it used."""
+
+    def __init__(self, agent, envs: slice, running: np.ndarray, capacity: int, env):
+        self.agent, self.envs, self.env = agent, envs, env
+        self.running = running[envs]  # a view of the episode's mask: its envs still counted
+        self.count = len(self.running)
+        self.every_env = self.count == len(running)
+        self.n_running = self.count
+        self.action_shape = (self.count, *env.single_action_space.shape)
+        self.estimates = _EstimateLog(agent, self.count, capacity)
+        self.predict_time = np.zeros(self.count)
+        self.shared_predict = 0.0  # the predict time since its running envs last changed, per running env
+        self.error: BaseException | None = None  # the numerical error it raised, if it did
+
+    def joints(self) -> np.ndarray:
+        """Its envs' joint positions (n, 3) (the vector env's, read at the call)."""
+        joints = self.env.joints
+        return joints if self.every_env else joints[self.envs]
+
+    def settle(self) -> None:
+        """Give the predict time so far to the running envs, before they change."""
+        self.predict_time[self.running] += self.shared_predict
+        self.shared_predict = 0.0
+
+
+def _drivers(agent, env, running: np.ndarray, capacity: int) -> list[_Driver]:
+    """The drivers of :func:`run_batched_episodes`'s ``agent``: one agent of every env, or (agent, slice) pairs."""
+    count = len(running)
+    if not isinstance(agent, (list, tuple)):
+        return [_Driver(agent, slice(0, count), running, capacity, env)]
+    drivers = [_Driver(each, envs, running, capacity, env) for each, envs in agent]
+    covered = [index for driver in drivers for index in range(count)[driver.envs]]
+    if covered != list(range(count)):
+        raise ValueError(f"the agents' slices must cover the {count} envs once, in order; got {covered}")
+    return drivers
 
 
 def run_batched_episodes(
@@ -718,7 +779,7 @@ def run_batched_episodes(
     runaway_feature_error_px: float = RUNAWAY_FEATURE_ERROR_PX,
     on_log: Callable[[int, EpisodeLog | None], None] | None = None,
 ) -> list[dict]:
-    """Run one episode per seed at once, env ``i`` of the vector ``env`` from ``seeds[i]``, with a batched agent.
+    """Run one episode per seed at once, env ``i`` of the vector ``env`` from ``seeds[i]``, with batched agents.
 
     Each env's record is the one :func:`run_episode` gives for its seed on a single env: env
     ``i`` of the native vector env reset with ``seeds[i]`` follows the single env reset with it,
@@ -727,12 +788,18 @@ def run_batched_episodes(
     single path's failure reason; the others go on. The vector env then autoresets it and it
     gets null actions until every env is done: nothing of it is counted any more.
 
+    Several agents can share the vector env, each driving its own envs (a slice): each is
+    given its envs' rows of every observation, as if it drove a vector env of its own, and is
+    no longer asked once all of them have ended. They then share the cost of the env's steps.
+
     Parameters
     ----------
     env : gymnasium.vector.VectorEnv
         A native vector env of :func:`make_vector_env` with ``len(seeds)`` envs.
-    agent : agents.base.ClassicalAgent
-        A batched agent built for ``env`` (:func:`make_agent` with the vector env).
+    agent : agents.base.ClassicalAgent or list of (agent, slice)
+        A batched agent built for ``env`` (:func:`make_agent` with the vector env), or agents
+        each with the slice of the envs it drives (consecutive, covering every env once; its
+        context of those envs: :func:`batch_context` with ``envs``).
     seeds : sequence of int
         One seed per env.
     on_step : callable, optional
@@ -755,27 +822,27 @@ def run_batched_episodes(
     Raises
     ------
     BatchFailed
-        If the agent raised ``LinAlgError`` or ``FloatingPointError`` (a single run of each
-        seed then tells which runs fail, and how).
+        If an agent raised ``LinAlgError`` or ``FloatingPointError`` (a single run of each of
+        its seeds then tells which runs fail, and how); after the episode, with the records of
+        the other agents' envs (its ``records``).
     """
     seeds = [int(seed) for seed in seeds]
     count = len(seeds)
     single = env.env.unwrapped  # the vector env's single env: its rig, trajectories, references
     capacity = _expected_steps(single)
+    running = np.ones(count, dtype=bool)
+    drivers = _drivers(agent, env, running, capacity)
     recorder = BatchEpisodeRecorder(count, single.n_trajectories, capacity=capacity)
-    estimates = _EstimateLog(agent, count, capacity)
     # Every step's clipped flags and mean centroid errors, batch-wide: an env's counted steps are
     # the first ones (it stops counting for good), so they are split env by env at the end.
     counts = StepRows(capacity)
     reasons: list[list[str]] = [[] for _ in range(count)]
     steps = np.zeros(count, dtype=np.int64)  # per env, the steps it counted (set when it stops)
-    predict_time, env_time = np.zeros(count), np.zeros(count)
-    # The times since the running envs last changed, per running env (added to theirs then).
-    shared_predict = shared_env = 0.0
+    env_time = np.zeros(count)
+    shared_env = 0.0  # the env time since the running envs last changed, per running env
     started = time.perf_counter()
     observation, info = env.reset(seed=seeds)
     env_time += (time.perf_counter() - started) / count
-    running = np.ones(count, dtype=bool)
     n_running, step = count, 0
     counted = None  # the mask of the envs still counted, None while it is every env (no masks to apply)
     recorder.record(observation, info)
@@ -783,30 +850,39 @@ def run_batched_episodes(
         for index in range(count):
             on_step(index, observation, info)
 
-    def joints():
-        return env.joints
-
     def stop(envs: np.ndarray) -> None:
         """The envs ``envs`` (mask, running) stop counting after ``step`` steps; their times so far are theirs."""
-        nonlocal shared_predict, shared_env, n_running, counted
-        predict_time[running] += shared_predict
+        nonlocal shared_env, n_running, counted
         env_time[running] += shared_env
-        shared_predict = shared_env = 0.0
+        shared_env = 0.0
+        for driver in drivers:
+            driver.settle()
         running[envs] = False
         steps[envs] = step
         n_running, counted = int(running.sum()), running
+        for driver in drivers:
+            driver.n_running = int(driver.running.sum())
 
     episode_start, not_starting = np.ones(count, dtype=bool), np.zeros(count, dtype=bool)
     while n_running:
-        started = time.perf_counter()
-        try:
-            actions, _ = agent.predict(observation, episode_start=episode_start, deterministic=True)
-        except (np.linalg.LinAlgError, FloatingPointError) as error:
-            raise BatchFailed(f"{type(error).__name__}: {error}") from error
-        shared_predict += (time.perf_counter() - started) / n_running
+        if len(drivers) == 1:
+            actions = _predict(drivers[0], observation, episode_start, counted)
+        else:
+            actions = np.zeros((count, *env.single_action_space.shape))
+            for driver in drivers:
+                if driver.n_running:  # an agent whose envs have all ended is not asked any more
+                    envs = driver.envs
+                    own = {key: value[envs] for key, value in observation.items()}
+                    actions[envs] = _predict(driver, own, episode_start[envs], counted)
+        failed = [driver for driver in drivers if driver.error is not None and driver.n_running]
+        if failed:  # an agent raised: its envs stop counting (their records are not known)
+            stopping = np.zeros(count, dtype=bool)
+            for driver in failed:
+                stopping[driver.envs] = driver.running
+            stop(stopping)
+            if not n_running:
+                break
         episode_start = not_starting
-        estimates.record(counted, joints)
-        actions = np.array(actions, dtype=np.float64).reshape(count, -1)
         if not np.isfinite(actions).all():
             failed = running & ~np.isfinite(actions).all(axis=1)
             for index in np.flatnonzero(failed):
@@ -837,22 +913,45 @@ def run_batched_episodes(
             ended &= running
             if ended.any():
                 stop(ended)
-    records = []
-    for index in range(count):
-        tally = _Tally()
-        tally.reasons = reasons[index]
-        tally.steps = int(steps[index])
-        if tally.steps:
-            tally.clipped_steps = int(counts.get("clipped")[: tally.steps, index].sum())
-            tally.feature_errors = counts.get("feature_error")[: tally.steps, index].tolist()
-        tally.estimates, tally.poses, tally.move_conditions = estimates.env_arrays(index)
-        log = _episode_log(recorder, index)
-        if on_log is not None:
-            on_log(index, log)
-        records.append(
-            tally.result(log, single, runaway_feature_error_px, float(predict_time[index]), float(env_time[index]))
-        )
+    records: list[dict | None] = []
+    for driver in drivers:
+        for position, index in enumerate(range(count)[driver.envs]):
+            if driver.error is not None:
+                records.append(None)
+                continue
+            tally = _Tally()
+            tally.reasons = reasons[index]
+            tally.steps = int(steps[index])
+            if tally.steps:
+                tally.clipped_steps = int(counts.get("clipped")[: tally.steps, index].sum())
+                tally.feature_errors = counts.get("feature_error")[: tally.steps, index].tolist()
+            tally.estimates, tally.poses, tally.move_conditions = driver.estimates.env_arrays(position)
+            log = _episode_log(recorder, index)
+            if on_log is not None:
+                on_log(index, log)
+            predict, stepping = float(driver.predict_time[position]), float(env_time[index])
+            records.append(tally.result(log, single, runaway_feature_error_px, predict, stepping))
+    errors = [driver.error for driver in drivers if driver.error is not None]
+    if errors:
+        raise BatchFailed(f"{type(errors[0]).__name__}: {errors[0]}", records) from errors[0]
     return records
+
+
+def _predict(driver: _Driver, observation: dict, episode_start: np.ndarray, counted) -> np.ndarray:
+    """The actions (n, a) of a driver's agent for its envs' ``observation``, its estimates used recorded.
+
+    A numerical error of the agent (``LinAlgError``, ``FloatingPointError``) is kept as the
+    driver's ``error`` (its actions then null) for :func:`run_batched_episodes` to stop its envs.
+    """
+    started = time.perf_counter()
+    try:
+        actions, _ = driver.agent.predict(observation, episode_start=episode_start, deterministic=True)
+    except (np.linalg.LinAlgError, FloatingPointError) as error:
+        driver.error = error
+        return np.zeros(driver.action_shape)
+    driver.shared_predict += (time.perf_counter() - started) / driver.n_running
+    driver.estimates.record(None if counted is None else driver.running, driver.joints)
+    return np.array(actions, dtype=np.float64).reshape(driver.count, -1)
 
 
 def check_law(law: str) -> str:
