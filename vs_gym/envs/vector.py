@@ -22,7 +22,7 @@ from vs_gym.validation import check_integer
 
 #: The info entry of an episode that ended because a dot left an image, as the single env's.
 _LEFT_THE_IMAGE = "a dot left the image of a camera"
-#: The entries of every step's info besides the task's, as the single env's.
+#: The entries of every step's info besides the task's, as the single env's (the keys of ``_info``'s dict).
 _STEP_INFO_KEYS = (
     "desired_joints",
     "move",
@@ -173,8 +173,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._projected = np.empty((n, m))  # the noise-free features of a step (work array)
         # Per env and joint, whether its command was clipped (row 0) and its move stopped at a
         # joint limit (row 1) (work array). An env's three flags and a fourth always False are
-        # one 32-bit word, nonzero when any flag is: one comparison gives both info entries
-        # (a reduction over three joints costs a loop per env).
+        # one 32-bit word, nonzero when any flag is (whatever the byte order): one comparison
+        # gives both info entries (a reduction over three joints costs a loop per env).
         self._joint_flags = np.zeros((2, n, 4), dtype=bool)
         self._joint_flag_words = self._joint_flags.view(np.uint32).reshape(2, n)
         #: The last observation returned (for the envs a masked reset leaves alone).
@@ -405,7 +405,6 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         """Start a new episode in the envs ``indices`` (their ``np_random`` continues); the batch's
         observation and info with those envs' rows filled."""
         m = self._m
-        self._q = self._q.copy()  # the last step's array may be in the user's hands (its observation)
         for index in indices.tolist():
             start, joints, pairs, self._detection_rngs[index], self._noise_rngs[index] = self.env._begin_episode(
                 self._np_randoms[index], self._measurements[index]
