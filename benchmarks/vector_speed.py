@@ -6,11 +6,14 @@ repeated in interleaved rounds and the best round kept (the most stable statisti
 machine); ratios are against the row named in the ratio column, in the same run: at the large
 counts CartPoleVectorEnv at the same env count, at the small ones (``vs-gym compare``'s batches:
 two envs with the noise models "0" and "0.5", an episode of 1500 steps) the single env
-(``gym.make``, wrappers included) stepped once per env of the batch at every step. The tracking
-env is the default one (5 points, projected features, no added noise) unless the row says
-otherwise. Each run is timed by the wall clock (the headline figures) and by the process's CPU
-time (``time.process_time``), which leaves out the time the process waits for a core, so that
-the CPU ratio stays meaningful when other jobs load the machine (the load average is printed).
+(``gym.make``, wrappers included) stepped once per env of the batch at every step. A row whose
+steps pass the end of a tracking episode (1503 steps) includes the autoresets, whose planning and
+teaching (about 3 ms per env) then weigh as much as the steps: x64 runs 3125 steps, two autoresets
+of every env; x256 and x1024 run fewer steps than an episode. The tracking env is the default
+one (5 points, projected features, no added noise) unless the row says otherwise. Each run is
+timed by the wall clock (the headline figures) and by the process's CPU time
+(``time.process_time``), which leaves out the time the process waits for a core, so that the CPU
+ratio stays meaningful when other jobs load the machine (the load average is printed).
 
 Run: ``PYTHONPATH=. python benchmarks/vector_speed.py`` (``--quick`` for a short run;
 ``--counts`` and ``--small-counts`` choose the env counts).
