@@ -41,7 +41,7 @@ def any_true(mask: np.ndarray) -> bool:
 
 def all_true(mask: np.ndarray) -> bool:
     """``mask.all()`` by one C call, as :func:`any_true`."""
-    return np.count_nonzero(mask) == np.size(mask)
+    return np.count_nonzero(mask) == mask.size
 
 
 def _raise_not_converged(error, flag):

@@ -447,7 +447,7 @@ class EpipolarProblem:
                 cost = np.where(better, trial_cost, cost)
                 # Bounded so that a point rejecting step after step cannot overflow it.
                 damping = np.where(better, damping * 0.1, np.minimum(damping * 10.0, 1e16))
-            stopped = done.all(axis=1)  # envs each of whose points' cost has stopped changing
+            stopped = np.logical_and.reduce(done, axis=1)  # envs each of whose points' cost has stopped changing
             if iteration + 1 == max_iterations or not any_true(stopped):
                 continue
             if positions is None:
