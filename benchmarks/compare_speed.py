@@ -14,10 +14,12 @@ process: every time is also given as a multiple of it, which is comparable acros
 machine's load average is printed too: above the core count the machine is shared and every time
 is inflated.
 
-Each table is broken down into its parts: the runs (summed over the worker processes, and that
-sum divided by the jobs), the start-up of the worker processes (spawned, each importing the
-project), the reports written at the end (tables, JSON, figures), and the rest (the imbalance of
-the last units between the workers, storing the records, planning).
+Each table's CPU time (this process and its workers) is printed too: less sensitive to other
+processes than the wall time. Each table is broken down into its parts: the runs (summed over
+the worker processes, and that sum divided by the jobs), the start-up of the worker processes
+(spawned, each importing the project), the reports written at the end (tables, JSON, figures),
+and the rest (the imbalance of the last units between the workers, storing the records,
+planning).
 
 Run: ``PYTHONPATH=. python benchmarks/compare_speed.py [--jobs 2] [--seeds 20] [--single]``.
 """
@@ -61,8 +63,20 @@ def worker_start_up_s(jobs: int) -> float:
     return time.perf_counter() - started
 
 
-def timed_compare(config: CompareConfig, jobs: int) -> tuple[float, float, list[dict]]:
-    """Wall time (s) of ``compare(config)`` into a fresh directory, of its reports (s), and its records."""
+def cpu_time_s() -> float:
+    """CPU time (s) of this process and of its finished worker processes (user + system)."""
+    import resource
+
+    usages = (resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+    return sum(usage.ru_utime + usage.ru_stime for usage in usages)
+
+
+def timed_compare(config: CompareConfig, jobs: int) -> tuple[float, float, list[dict], float]:
+    """Wall time (s) of ``compare(config)`` into a fresh directory, of its reports (s), its records, its CPU time (s).
+
+    The CPU time, of this process and the comparison's workers, is less sensitive than the wall
+    time to other processes sharing the machine.
+    """
     original, reports = comparison.write_reports, []
 
     def timed_reports(*args, **kwargs):
@@ -75,9 +89,9 @@ def timed_compare(config: CompareConfig, jobs: int) -> tuple[float, float, list[
     comparison.write_reports = timed_reports
     try:
         with tempfile.TemporaryDirectory() as out:
-            started = time.perf_counter()
+            started, cpu = time.perf_counter(), cpu_time_s()
             records = compare(config, out=out, jobs=jobs, quiet=True, figures=True)
-            return time.perf_counter() - started, sum(reports), records
+            return time.perf_counter() - started, sum(reports), records, cpu_time_s() - cpu
     finally:
         comparison.write_reports = original
 
@@ -97,11 +111,12 @@ def report(
     jobs: int,
     reports_s: float,
     start_up_s: float,
+    cpu_s: float,
 ) -> None:
     verdict = "meets" if elapsed <= goal else "misses"
     print(
-        f"{title}: {len(records)} runs in {elapsed:.1f} s wall ({elapsed / reference:.0f} reference episodes); "
-        f"goal {goal:.0f} s with 2 jobs: {verdict} it (load now {load_text()})"
+        f"{title}: {len(records)} runs in {elapsed:.1f} s wall ({elapsed / reference:.0f} reference episodes), "
+        f"{cpu_s:.1f} s CPU; goal {goal:.0f} s with 2 jobs: {verdict} it (load now {load_text()})"
     )
     per_agent = defaultdict(lambda: [0.0, 0.0, 0.0])
     for record in records:
@@ -144,13 +159,13 @@ def main() -> None:
         f"reference: one 5-point ORACLE episode in-process {reference:.3f} s; "
         f"{args.jobs} worker processes start in {start_up:.2f} s"
     )
-    elapsed, reports, records = timed_compare(one_seed, args.jobs)
-    report("default table (1 seed)", elapsed, records, reference, GOAL_ONE_SEED_S, args.jobs, reports, start_up)
+    elapsed, reports, records, cpu = timed_compare(one_seed, args.jobs)
+    report("default table (1 seed)", elapsed, records, reference, GOAL_ONE_SEED_S, args.jobs, reports, start_up, cpu)
     if args.default_only:
         return
     many = CompareConfig(trajectories=args.trajectories, seeds=args.seeds)
-    elapsed, reports, records = timed_compare(many, args.jobs)
-    report(f"--seeds {args.seeds}", elapsed, records, reference, GOAL_SEEDS_S, args.jobs, reports, start_up)
+    elapsed, reports, records, cpu = timed_compare(many, args.jobs)
+    report(f"--seeds {args.seeds}", elapsed, records, reference, GOAL_SEEDS_S, args.jobs, reports, start_up, cpu)
 
 
 if __name__ == "__main__":

@@ -198,10 +198,11 @@ class StepRows:
 
     def put(self, name: str, row: int, value, dtype=float) -> None:
         """Set row ``row`` of array ``name`` to ``value`` (the array is allocated as ``dtype`` at its first value)."""
-        array = self._arrays.get(name)
-        if array is None:
+        try:
+            self._arrays[name][row] = value
+        except KeyError:
             array = self._arrays[name] = np.zeros((self._capacity, *np.shape(value)), dtype)
-        array[row] = value
+            array[row] = value
 
     def get(self, name: str) -> np.ndarray | None:
         """The rows of array ``name`` so far, ``(length, ...)`` (a view), or None if nothing was put in it."""
@@ -249,8 +250,7 @@ class BatchEpisodeRecorder:
             keep &= np.asarray(has_phase, dtype=bool)
         if envs is not None:
             keep &= np.asarray(envs, dtype=bool)
-        if not keep.any():
-            return
+        # A step without an env kept (warm-up) is a row of its own all the same: one check less per step.
         rows = self._rows
         row = rows.add_row()
         rows.put("kept", row, keep, bool)
@@ -264,7 +264,7 @@ class BatchEpisodeRecorder:
                 continue
             rows.put(field, row, value)
             present = info.get(f"_{field}")
-            if present is not None and not np.all(present):
+            if present is not None and not np.asarray(present).all():
                 # An env without the entry uses the observation's, as EpisodeRecorder does.
                 absent = ~np.asarray(present, dtype=bool)
                 rows.get(field)[row, absent] = np.asarray(observation[fallback], dtype=float)[absent]

@@ -357,9 +357,10 @@ class _EstimateLog:
         rows = self.rows
         if self.mode == "estimator":
             estimator = self.agent.estimator
-            used = estimator.ready if running is None else estimator.ready & running
-            if not used.any():
+            if estimator.J is None:  # no env has an estimate yet
                 return
+            # A row even where no env's estimate was used (exploring): one check less per step.
+            used = estimator.ready if running is None else estimator.ready & running
             row = rows.add_row()
             rows.put("estimates", row, estimator.J)
         else:
