@@ -368,7 +368,7 @@ def summarize(log: EpisodeLog, rig=None) -> dict[str, float]:
     dot_errors = log.dot_errors()
     joint_rms = np.sqrt(np.mean(log.joint_errors() ** 2, axis=0))
     summary = {
-        "index_0": index_0(log),
+        "index_0": _normalised_index_0(dot_errors, log),  # index_0(log), its dot errors computed once
         "index_0_measured": index_0_measured(log),
         "index_1": index_1(log),
         "index_2": index_2(log),

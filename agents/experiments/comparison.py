@@ -24,7 +24,10 @@ run still gets its own record, the one a single episode of it gives (a run that 
 mid-episode stops there, with the same reason, while the others go on), and a partly finished
 comparison reruns only its missing runs. Estimators that read each run's weak calibration or
 measured noise get them per env (the batch's context holds every run's, measured as when it
-runs alone); saved policies run one episode per seed.
+runs alone); saved policies run one episode per seed. The batches of different agents at one
+point count are merged into one vector env, each agent driving its own envs, down to a few
+units per worker (:func:`plan_units`): the one-seed table's 2-run batches then share the env's
+steps and the harness's work.
 
 Ray, for more than one machine (``backend="ray"``, ``vs-gym compare --backend ray``). The
 units of work (a batch of runs of one agent and point count, or one run) become Ray tasks of
