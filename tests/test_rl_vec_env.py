@@ -101,12 +101,8 @@ def test_the_adapter_rejects_mismatched_vector_envs_and_too_few_envs():
         make_servoing_vec_env(TRACKING, 1, (0.0, 0.5), **TINY)
 
 
-def test_masked_reset_resets_only_the_masked_envs_on_their_own_streams():
-    envs = gym.make_vec(TRACKING, num_envs=3, **TINY)
-    singles = [gym.make(TRACKING, **TINY) for _ in range(3)]
-    envs.reset(seed=20)
-    for index, env in enumerate(singles):
-        env.reset(seed=20 + index)
+def test_masked_reset_resets_only_the_masked_envs_on_their_own_streams(vector_and_singles):
+    envs, singles = vector_and_singles(TRACKING, 3, 20, **TINY)
     action = np.full((3, 3), 0.3, dtype=np.float32)
     stepped, *_ = envs.step(action)
     for index, env in enumerate(singles):

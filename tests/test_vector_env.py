@@ -157,12 +157,8 @@ def test_the_rendered_mode_matches_the_single_env():
     assert_vector_matches_single(TRACKING, n_envs=2, n_steps=9, feature_mode="rendered", noise_std=0.5)
 
 
-def test_privileged_channels_are_batched_per_env():
-    envs = gym.make_vec(TRACKING, num_envs=3, noise_std=0.5, **SHORT)
-    singles = [gym.make(TRACKING, noise_std=0.5, **SHORT) for _ in range(3)]
-    envs.reset(seed=4)
-    for index, env in enumerate(singles):
-        env.reset(seed=4 + index)
+def test_privileged_channels_are_batched_per_env(vector_and_singles):
+    envs, singles = vector_and_singles(TRACKING, 3, 4, noise_std=0.5, **SHORT)
     actions = np.random.default_rng(0).uniform(-1, 1, (3, 3)).astype(np.float32)
     envs.step(actions)
     for index, env in enumerate(singles):
@@ -221,7 +217,7 @@ def test_a_batch_of_one_env_matches_the_single_env():
     assert_vector_matches_single(POSITIONING, n_envs=1, n_steps=14, max_episode_steps=5, tolerance=400.0)
 
 
-def test_envs_in_and_out_of_step_draw_their_next_chunk_of_noise_like_the_single_env():
+def test_envs_in_and_out_of_step_draw_their_next_chunk_of_noise_like_the_single_env(vector_and_singles):
     # Positioning draws 128 measurements at a time: 140 steps cross a chunk inside an episode
     # with every env in step (the sliced path).
     assert_vector_matches_single(POSITIONING, n_envs=2, n_steps=140, max_episode_steps=300, noise_std=0.5)
@@ -229,11 +225,7 @@ def test_envs_in_and_out_of_step_draw_their_next_chunk_of_noise_like_the_single_
     # each crosses its chunk; env 0 then runs as a single env reset without a seed.
     options = {"max_episode_steps": 300, "noise_std": 0.5}
     actions = np.random.default_rng(3).uniform(-1, 1, (150, 2, 3)).astype(np.float32)
-    envs = gym.make_vec(POSITIONING, num_envs=2, **options)
-    singles = [gym.make(POSITIONING, **options) for _ in range(2)]
-    envs.reset(seed=7)
-    for index, env in enumerate(singles):
-        env.reset(seed=7 + index)
+    envs, singles = vector_and_singles(POSITIONING, 2, 7, **options)
     for step, action in enumerate(actions):
         if step == 20:
             observation, _ = envs.reset(options={"reset_mask": np.array([True, False])})

@@ -11,12 +11,10 @@ TRACKING, POSITIONING = vs_gym.ENV_IDS
 SHORT = {"n_trajectories": 1, "points_per_trajectory": 4}
 
 
-def test_infinite_actions_are_refused_and_huge_finite_ones_are_clipped_as_the_single_env_clips_them():
-    envs = gym.make_vec(TRACKING, num_envs=2, **SHORT)
-    singles = [gym.make(TRACKING, **SHORT) for _ in range(2)]
-    envs.reset(seed=1)
-    for index, env in enumerate(singles):
-        env.reset(seed=1 + index)
+def test_infinite_actions_are_refused_and_huge_finite_ones_are_clipped_as_the_single_env_clips_them(
+    vector_and_singles,
+):
+    envs, singles = vector_and_singles(TRACKING, 2, 1, **SHORT)
     before = envs.unwrapped.joints
     for bad in (np.array([[0.0, np.inf, 0.0], [0.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 0.0], [-np.inf, 0.0, np.nan]])):
         with pytest.raises(ValueError, match="non-finite"):
