@@ -12,7 +12,6 @@ camera 2, and within a camera ``(u, v)`` per dot in the target's order (px).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -84,7 +83,6 @@ class StereoRig:
         m = self.n_features
         numerators, depths = self._homogeneous_basis_t[:, :m], self._homogeneous_basis_t[:, m:]
         self._homogeneous_basis_twice_t = np.ascontiguousarray(np.hstack([numerators, numerators, depths, depths]))
-        self._twice_half = 2 * m
         n = self.target.n_points
         sizes = [(camera.width, camera.height) for camera in self.cameras]
         #: Bounds of every feature coordinate: the images' extents (px).
@@ -177,10 +175,8 @@ class StereoRig:
         A step adds two noise rows at once to it (detection error, and detection error plus
         added noise): one sum instead of two on the hot path.
         """
-        # The joint terms of joint_terms_at (the stage's one _terms) without its call: a step's path.
-        terms = np.array(self.stage._terms(carriage, tilt, roll, math.cos, math.sin, 1.0))
-        homogeneous = terms.dot(self._homogeneous_basis_twice_t)
-        half = self._twice_half
+        homogeneous = self.stage.joint_terms_at(carriage, tilt, roll).dot(self._homogeneous_basis_twice_t)
+        half = len(homogeneous) // 2
         return np.divide(homogeneous[:half], homogeneous[half:])
 
     def features_at_each(self, joint_positions, out: np.ndarray | None = None) -> np.ndarray:

@@ -22,7 +22,7 @@ from vs_gym.validation import check_integer
 
 #: The info entry of an episode that ended because a dot left an image, as the single env's.
 _LEFT_THE_IMAGE = "a dot left the image of a camera"
-#: The entries of every step's info besides the task's, as the single env's (the keys of ``_info``'s dict).
+#: The entries of every step's info besides the task's, as the single env's, in ``_info``'s order of their values.
 _STEP_INFO_KEYS = (
     "desired_joints",
     "move",
@@ -535,17 +535,18 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         terminated = np.array(terminated, dtype=bool)  # a copy: the task may return one of its entries
         n = len(feature_error)
         mask = self._every_env if n == self.num_envs else np.ones(n, dtype=bool)
-        info = {
-            "desired_joints": vectors[2],
-            "move": vectors[1],
-            "feature_error": feature_error,
-            "joint_error": joint_error,
-            "step_clipped": step_clipped,
-            "at_joint_limit": at_joint_limit,
-            "features_detected": detected,
-            "desired_detected": desired_detected,
-            **entries,
-        }
+        values = (
+            vectors[2],
+            vectors[1],
+            feature_error,
+            joint_error,
+            step_clipped,
+            at_joint_limit,
+            detected,
+            desired_detected,
+        )
+        info = dict(zip(_STEP_INFO_KEYS, values, strict=True))
+        info.update(entries)
         if visible is not None:
             terminated |= ~visible
             reason = np.full(n, None, dtype=object)
