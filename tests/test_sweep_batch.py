@@ -470,3 +470,34 @@ def test_agents_sharing_a_batch_get_their_own_records_and_one_that_raises_stops_
         harness.run_batched_episodes(vector, drivers, seeds)
     assert failure.value.records[2:] == [None, None]
     assert_same_records(failure.value.records[:2], alone[:2])
+
+
+@needs_batches
+def test_privileged_channels_of_a_slice_give_its_envs_ground_truth_at_every_step():
+    """The channels of an agent driving envs 2-3 of a shared vector env, step by step: the Jacobian
+    against central finite differences of the features at each of its envs' poses, the references
+    against single envs seeded as those envs and given the same actions."""
+    seeds, envs = [5, 6, 7, 8], slice(2, 4)
+    vector = harness.make_vector_env(4, 3, "0.5", n_trajectories=2)
+    singles = [harness.make_env(3, "0.5", n_trajectories=2) for _ in range(2)]
+    context = harness.batch_context(vector, [(singles[0], 7), (singles[1], 8)], privileged=True, envs=envs)
+    vector.reset(seed=seeds)
+    for single, seed in zip(singles, seeds[envs], strict=True):
+        single.reset(seed=seed)
+    rig = singles[0].unwrapped.rig
+    actions = np.random.default_rng(11).uniform(-0.5, 0.5, (25, 4, 3)).astype(np.float32)
+    step = 1e-4
+    for action in actions:
+        jacobians, references = context.jacobian_source(), context.reference_source(2)
+        assert jacobians.shape == (2, rig.n_features, 3)
+        for row, (single, pose) in enumerate(zip(singles, vector.unwrapped.joints[envs], strict=True)):
+            np.testing.assert_array_equal(pose, single.unwrapped.joints)
+            for joint in range(3):
+                offset = np.zeros(3)
+                offset[joint] = step
+                difference = (rig.features(pose + offset) - rig.features(pose - offset)) / (2 * step)
+                np.testing.assert_allclose(jacobians[row][:, joint], difference, rtol=1e-6, atol=1e-6)
+            np.testing.assert_array_equal(references[row], single.unwrapped.future_desired(2))
+        vector.step(action)
+        for single, single_action in zip(singles, action[envs], strict=True):
+            single.step(single_action)
