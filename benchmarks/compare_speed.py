@@ -19,7 +19,9 @@ processes than the wall time. Each table is broken down into its parts: the runs
 the worker processes, and that sum divided by the jobs), the start-up of the worker processes
 (spawned, each importing the project), the reports written at the end (tables, JSON, figures),
 and the rest (the imbalance of the last units between the workers, storing the records,
-planning).
+planning). A floor follows: the wall time the table would take if every agent cost what FIXED
+costs (a fixed Jacobian and the control law, no estimation), from FIXED's runs in the same table;
+the gap between it and the measured time is the estimators' own arithmetic.
 
 Run: ``PYTHONPATH=. python benchmarks/compare_speed.py [--jobs 2] [--seeds 20] [--single]``.
 """
@@ -38,6 +40,8 @@ from agents.experiments.comparison import CompareConfig, compare
 #: Goals on the project's 2-core machine (s): the default one-seed table, and --seeds 20.
 GOAL_ONE_SEED_S = 5.0
 GOAL_SEEDS_S = 60.0
+#: The agent that estimates nothing (a fixed Jacobian): its cost is the floor of every agent's.
+FLOOR_AGENT = "FIXED"
 
 
 def reference_episode_s(trajectories: int) -> float:
@@ -134,6 +138,15 @@ def report(
     for agent, (wall, predict, env) in sorted(per_agent.items(), key=lambda item: -item[1][0]):
         batched = "yes" if comparison.BATCHED_SWEEPS and harness.supports_batch(agent) else "no"
         print(f"  {agent:10s} {batched:>7s} {wall:8.2f} {predict:10.2f} {env:8.2f} {wall / reference:7.1f}")
+    if FLOOR_AGENT in per_agent:
+        # What the table would take if each agent cost what FIXED costs (which estimates nothing:
+        # a fixed Jacobian and the law): the env, the harness, the law, the workers and the reports.
+        floor = per_agent[FLOOR_AGENT][0] * len(per_agent) / jobs + start_up_s + reports_s + max(rest, 0.0)
+        print(
+            f"  floor: {floor:.1f} s wall if every agent cost what {FLOOR_AGENT} costs ({FLOOR_AGENT}'s runs "
+            f"{per_agent[FLOOR_AGENT][0]:.2f} s x {len(per_agent)} agents / {jobs} jobs, plus the start-up, "
+            f"reports and rest above); the agents' own arithmetic is the other {elapsed - floor:.1f} s"
+        )
 
 
 def main() -> None:
