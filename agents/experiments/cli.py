@@ -1,4 +1,4 @@
-"""The ``vs-gym`` command line: ``compare`` (the paper's Table 1), ``demo`` and ``train``.
+"""The ``vs-gym`` command line: ``compare`` (the paper's Table 1), ``benchmark`` (the leaderboard), ``demo``, ``train``.
 
 ::
 
@@ -74,7 +74,7 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return parse(text)
 
 
-def _noise_help() -> str:
+def _noise_help(default: str) -> str:
     try:
         from vs_gym.noise import available_noise
 
@@ -83,19 +83,26 @@ def _noise_help() -> str:
         names = "gaussian"
     return (
         "comma-separated added noise models: a number is Gaussian noise of that std in px, or a spec "
-        f"NAME(key=value,...) of {names}, e.g. contaminated(p=0.02,outlier=5) (default %(default)s)"
+        f"NAME(key=value,...) of {names}, e.g. contaminated(p=0.02,outlier=5) (default {default})"
     )
 
 
-def add_compare_arguments(parser: argparse.ArgumentParser, defaults: dict | None = None) -> None:
-    """The options of ``compare`` (and ``demo``, with other defaults)."""
+def add_compare_arguments(
+    parser: argparse.ArgumentParser,
+    defaults: dict | None = None,
+    default_agents: str = "the paper's eight, FIXED and ORACLE",
+) -> None:
+    """The options of ``compare`` (and ``demo`` and ``benchmark``, with other defaults).
+
+    ``default_agents`` says, in the help, which agents run without ``--agents``.
+    """
     defaults = {"points": None, "noise": None, "trajectories": 50, "seeds": "1", "scenario": None, **(defaults or {})}
     parser.add_argument(
         "--agents",
         default=None,
         help="comma-separated agent specs: registered names with options, e.g. "
         "BROYDEN(alpha=0.2),RLS(forgetting_factor=0.98), or SB3:PATH of a saved policy; "
-        "default: the paper's eight, FIXED and ORACLE",
+        f"default: {default_agents}",
     )
     parser.add_argument(
         "--points",
@@ -104,7 +111,17 @@ def add_compare_arguments(parser: argparse.ArgumentParser, defaults: dict | None
         if defaults["points"] is None
         else "comma-separated dot counts, 2..5 (default %(default)s)",
     )
-    parser.add_argument("--noise", default=defaults["noise"], help=_noise_help())
+    parser.add_argument(
+        "--noise",
+        default=defaults["noise"],
+        help=_noise_help(
+            "%(default)s"
+            if defaults["noise"] is not None
+            else "each scenario's own: refused beside --scenario, which defaults to all here"
+            if defaults["scenario"] is not None
+            else "0,0.5; with --scenario, the scenario's"
+        ),
+    )
     add_scenario_argument(parser, defaults["scenario"])
     parser.add_argument(
         "--teach-noise",
@@ -360,6 +377,7 @@ def build_parser(with_training: bool = False) -> argparse.ArgumentParser:
             "trained or evaluated on; its rows carry its training seeds, budget and machine.",
         ),
         BENCHMARK_SETTINGS,
+        default_agents="the leaderboard's (DEFAULT, above)",
     )
     train = commands.add_parser("train", help="train a Stable-Baselines3 policy (needs the rl extra)")
     if with_training:
