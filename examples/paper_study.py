@@ -14,7 +14,7 @@ regenerated, not retyped::
 
     python examples/paper_study.py --seeds 5 --out results/study --write docs/results.md
 
-Runs are kept in ``--out`` as they finish (a rerun resumes); about 2 x 450 runs.
+Runs are kept in ``--out`` as they finish (a rerun resumes); 2 x 400 runs.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ Student-t intervals, the default marked.
 These are scoring seeds (0-4), so the charts show robustness, not a tuning: the defaults were
 chosen on seeds 1000 and up by ``benchmarks/tune_defaults.py`` (``docs/tuning.md``).
 
-Run: ``python examples/sensitivity.py --out results/sensitivity`` (about 400 runs; a rerun
+Run: ``python examples/sensitivity.py --out results/sensitivity`` (100 runs; a rerun
 resumes from ``--out``). Writes ``sensitivity_<AGENT>.png`` and ``.svg`` there.
 """
 

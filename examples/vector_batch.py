@@ -11,7 +11,7 @@ Gymnasium 1.x autoresets on the next step: the step after an env's episode ends 
 observation (the action of that step is ignored), so the agent is told an episode starts one
 step after the env reported its end.
 
-Run: ``python examples/vector_batch.py [--envs 64] [--agent KALMAN] [--noise 0.5]``.
+Run: ``python examples/vector_batch.py [--envs 64] [--agent KALMAN] [--noise 0.5] [--trajectories 5]``.
 """
 
 from __future__ import annotations
