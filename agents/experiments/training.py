@@ -850,23 +850,55 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--n-envs", type=int, default=None, help="parallel envs (default: the file's n_envs; PPO: native vector envs)"
     )
-    parser.add_argument("--points", type=int, default=defaults.n_points, help="dots used as features (2..5)")
+    parser.add_argument(
+        "--points", type=int, default=defaults.n_points, help="dots used as features, 2..5 (default %(default)s)"
+    )
     parser.add_argument(
         "--noise",
         default=",".join(f"{value:g}" for value in defaults.noise),
         help="comma-separated noise std (px), one per env, cycled (default %(default)s)",
     )
-    parser.add_argument("--trajectories", type=int, default=defaults.n_trajectories, help="trajectories per episode")
-    parser.add_argument("--points-per-trajectory", type=int, default=defaults.points_per_trajectory)
-    parser.add_argument("--feature-scale", type=float, default=defaults.feature_scale, help="px per obs unit")
-    parser.add_argument("--exit-penalty-steps", type=float, default=defaults.exit_penalty_steps)
-    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument(
+        "--trajectories",
+        type=int,
+        default=defaults.n_trajectories,
+        help="trajectories per training episode (default %(default)s)",
+    )
+    parser.add_argument(
+        "--points-per-trajectory",
+        type=int,
+        default=defaults.points_per_trajectory,
+        help="references per trajectory (default %(default)s)",
+    )
+    parser.add_argument(
+        "--feature-scale", type=float, default=defaults.feature_scale, help="px per obs unit (default %(default)s)"
+    )
+    parser.add_argument(
+        "--exit-penalty-steps",
+        type=float,
+        default=defaults.exit_penalty_steps,
+        help="a dot leaving an image costs 1 + this many steps of its error (default %(default)s)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=defaults.seed, help="training env i is reset with seed + i (default %(default)s)"
+    )
     parser.add_argument("--eval-seed", type=int, default=None, help="default: seed + 1000")
-    parser.add_argument("--eval-freq", type=int, default=defaults.eval_freq, help="env steps between evaluations")
-    parser.add_argument("--eval-episodes", type=int, default=defaults.eval_episodes, help="per noise level")
-    parser.add_argument("--eval-trajectories", type=int, default=defaults.eval_trajectories)
+    parser.add_argument(
+        "--eval-freq", type=int, default=defaults.eval_freq, help="env steps between evaluations (default %(default)s)"
+    )
+    parser.add_argument(
+        "--eval-episodes", type=int, default=defaults.eval_episodes, help="per noise level (default %(default)s)"
+    )
+    parser.add_argument(
+        "--eval-trajectories",
+        type=int,
+        default=defaults.eval_trajectories,
+        help="trajectories per evaluation episode (default %(default)s)",
+    )
     parser.add_argument("--time-limit", type=float, default=None, metavar="MINUTES", help="stop training after this")
-    parser.add_argument("--torch-threads", type=int, default=defaults.torch_threads)
+    parser.add_argument(
+        "--torch-threads", type=int, default=defaults.torch_threads, help="torch threads (default %(default)s)"
+    )
     parser.add_argument(
         "--residual-on",
         default=None,
@@ -887,7 +919,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="subtract PX * mean(residual**2) from the learner's reward per step (residual in [-1, 1]; "
         "the env's reward is minus the mean centroid error, px; default %(default)s: none)",
     )
-    parser.add_argument("--out", default=defaults.out, help="run directory (new or empty)")
+    parser.add_argument("--out", default=defaults.out, help="run directory, new or empty (default %(default)s)")
     parser.add_argument(
         "--hyperparams", nargs="+", default=[], metavar="KEY=VALUE", help="override YAML entries (values in YAML)"
     )
