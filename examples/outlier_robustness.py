@@ -12,7 +12,7 @@ The same study from the command line::
     vs-gym compare --agents 10+REL,FUNDMAT,BROYDEN,RLS,KALMAN,ORACLE --points 5 \\
         --noise "contaminated(p=0.02,outlier=5)" --seeds 10
 
-Run: ``PYTHONPATH=. python examples/outlier_robustness.py`` (about 30 s).
+Run: ``PYTHONPATH=. python examples/outlier_robustness.py`` (about 10 s on 2 cores).
 """
 
 from __future__ import annotations
