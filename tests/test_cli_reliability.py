@@ -287,6 +287,24 @@ def test_bad_settings_are_one_clear_error(capsys):
         assert exit_info.value.code == 2
         error = capsys.readouterr().err
         assert message in error and "Traceback" not in error
+        # Told with the usage of the command given, not of `vs-gym` itself.
+        assert "vs-gym compare: error: " in error and "usage: vs-gym compare" in error
+
+
+def test_benchmark_has_no_noise_options_its_scenarios_set_the_noise(capsys):
+    for argv in (["--noise", "0.5"], ["--teach-noise"]):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(["benchmark", "--quiet", *argv])
+        assert exit_info.value.code == 2
+        assert f"unrecognized arguments: {' '.join(argv)}" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["benchmark", "--help"])
+    help_text = capsys.readouterr().out
+    assert "--seeds" in help_text and "--noise" not in help_text and "--teach-noise" not in help_text
+    # compare keeps both, refused beside --scenario with one line.
+    with pytest.raises(SystemExit):
+        cli.main(["compare", "--quiet", "--scenario", "paper", "--noise", "0.5"])
+    assert "do not pass --noise or --teach-noise" in capsys.readouterr().err
 
 
 def test_import_finds_a_module_in_the_working_directory(tmp_path):

@@ -111,24 +111,23 @@ def add_compare_arguments(
         if defaults["points"] is None
         else "comma-separated dot counts, 2..5 (default %(default)s)",
     )
-    parser.add_argument(
-        "--noise",
-        default=defaults["noise"],
-        help=_noise_help(
-            "%(default)s"
-            if defaults["noise"] is not None
-            else "each scenario's own: refused beside --scenario, which defaults to all here"
-            if defaults["scenario"] is not None
-            else "0,0.5; with --scenario, the scenario's"
-        ),
-    )
+    if defaults["scenario"] is None:
+        # (benchmark runs scenarios, which set the noise and the protocol: it has neither option)
+        parser.add_argument(
+            "--noise",
+            default=defaults["noise"],
+            help=_noise_help(
+                "%(default)s" if defaults["noise"] is not None else "0,0.5; with --scenario, the scenario's"
+            ),
+        )
     add_scenario_argument(parser, defaults["scenario"])
-    parser.add_argument(
-        "--teach-noise",
-        action="store_true",
-        help="put the added noise on the taught references too (v0.1's protocol); default: the paper's "
-        "protocol, the references carry the detection error only",
-    )
+    if defaults["scenario"] is None:
+        parser.add_argument(
+            "--teach-noise",
+            action="store_true",
+            help="put the added noise on the taught references too (v0.1's protocol); default: the paper's "
+            "protocol, the references carry the detection error only",
+        )
     parser.add_argument(
         "--trajectories",
         type=int,
@@ -198,6 +197,9 @@ def add_compare_arguments(
         help="import MODULE first (for agents it registers), found in the working directory too; repeatable",
     )
 
+    # A bad option is told with the usage of the command it was given to (run_compare's parser).
+    parser.set_defaults(command_parser=parser)
+
 
 def add_scenario_argument(parser: argparse.ArgumentParser, default: str | None = None) -> None:
     """``--scenario``: named scenarios of :mod:`agents.experiments.scenarios`."""
@@ -207,8 +209,8 @@ def add_scenario_argument(parser: argparse.ArgumentParser, default: str | None =
         "--scenario",
         default=default,
         help=f"comma-separated scenarios (or all) among {', '.join(available_scenarios())}: each sets the noise, "
-        "the protocol and env options of its runs (not with --noise or --teach-noise)"
-        + (" (default %(default)s)" if default else ""),
+        "the protocol and env options of its runs"
+        + (" (default %(default)s)" if default else " (not with --noise or --teach-noise)"),
     )
 
 
@@ -222,16 +224,17 @@ def config_from_arguments(args: argparse.Namespace) -> CompareConfig:
         # The console script's sys.path starts at its own directory: look where the user is too.
         sys.path.insert(0, os.getcwd())
     scenario = getattr(args, "scenario", None)
-    if scenario is not None and (args.noise is not None or args.teach_noise):
+    noise, teach_noise = getattr(args, "noise", None), getattr(args, "teach_noise", False)  # (benchmark has neither)
+    if scenario is not None and (noise is not None or teach_noise):
         raise ValueError("--scenario sets the noise and the protocol of its runs: do not pass --noise or --teach-noise")
     settings = {
         "points": args.points if args.points is not None else ("5" if scenario is not None else "2,3,4,5"),
-        "noise": args.noise if args.noise is not None else "0,0.5",
+        "noise": noise if noise is not None else "0,0.5",
         "seeds": args.seeds,
         "trajectories": args.trajectories,
         "law": args.law,
         "feature_mode": args.feature_mode,
-        "teach_noise": args.teach_noise,
+        "teach_noise": teach_noise,
         "imports": tuple(args.imports),
     }
     if scenario is not None:
@@ -313,8 +316,12 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         file=sys.stderr,
     )
     if args.out:
+        leaderboard_file = ", leaderboard.md" if len(config.scenarios) > 1 else ""  # (one per scenario table)
         figures = "" if args.no_figures else ", fig_*.png and fig_*.svg"
-        print(f"results in {args.out}: runs.csv, runs.jsonl, table.md, comparison.json{figures}", file=sys.stderr)
+        print(
+            f"results in {args.out}: runs.csv, runs.jsonl, table.md{leaderboard_file}, comparison.json{figures}",
+            file=sys.stderr,
+        )
     return 0
 
 
@@ -394,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     args.command_line = "vs-gym " + " ".join(shlex.quote(part) for part in argv)
     if args.command == "train":
         return int(_training_module().main(args) or 0)
-    return run_compare(args, parser)
+    return run_compare(args, args.command_parser)
 
 
 if __name__ == "__main__":
