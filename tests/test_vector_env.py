@@ -192,6 +192,46 @@ def test_render_shows_the_first_env_and_bad_actions_change_nothing():
     assert envs.observation_space["features"].shape == (2, 20) and envs.action_space.shape == (2, 3)
 
 
+@pytest.mark.parametrize("env_id", vs_gym.ENV_IDS)
+def test_bad_reset_arguments_and_actions_raise_value_error_and_change_nothing(env_id):
+    """Every refused call names its argument, and the envs then step as a fresh batch under the same actions."""
+    options = options_for(env_id, noise_std=[0.0, 0.5])
+    envs, twin = gym.make_vec(env_id, num_envs=2, **options), gym.make_vec(env_id, num_envs=2, **options)
+    envs.reset(seed=[np.int64(5), np.int64(6)])  # numpy's integers, as a single seed's
+    twin.reset(seed=5)
+    actions = np.random.default_rng(5).uniform(-1, 1, (12, 2, 3)).astype(np.float32)
+    for step, action in enumerate(actions):
+        for seed, reset_options, named in (
+            ([5, -1], None, r"seed\[1\] must be an integer >= 0"),
+            ([5, 1.5], None, r"seed\[1\] must be an integer >= 0"),
+            ([1, 2, 3], None, "a list of 2 seeds, got 3"),
+            (None, {"resetmask": np.array([True, False])}, "options may only hold 'reset_mask', got 'resetmask'"),
+            (None, [1], "options must be None or a dict"),
+            (None, {"reset_mask": np.array([1, 0])}, r"reset_mask'\] must be a boolean array of shape \(2,\)"),
+        ):
+            with pytest.raises(ValueError, match=named):
+                envs.reset(seed=seed, options=reset_options)
+        for bad in (np.zeros((2, 3), complex), np.full((2, 3), np.inf), np.zeros(3)):
+            with pytest.raises(ValueError, match="actions must be"):
+                envs.step(bad)
+        got, expected = envs.step(action), twin.step(action)
+        for key in expected[0]:
+            np.testing.assert_array_equal(got[0][key], expected[0][key], err_msg=f"step {step} {key}")
+        for got_values, expected_values in zip(got[1:4], expected[1:4], strict=True):
+            np.testing.assert_array_equal(got_values, expected_values)
+
+
+def test_a_step_or_a_masked_reset_before_the_first_reset_is_refused():
+    envs = gym.make_vec(TRACKING, num_envs=2)
+    with pytest.raises(gym.error.ResetNeeded):
+        envs.step(np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="needs a first reset"):
+        envs.reset(options={"reset_mask": np.array([True, False])})
+    observation, _ = envs.reset(seed=0)
+    single, _ = gym.make(TRACKING).reset(seed=1)
+    np.testing.assert_array_equal(observation["features"][1], single["features"])
+
+
 @pytest.mark.parametrize("n_points", [2, 3, 5])
 def test_batched_projection_and_reward_have_the_single_env_bits(n_points):
     """The vector env's batched pieces against the single env's, bit for bit, for batches of 1 to many."""

@@ -174,6 +174,7 @@ BAD_ACTIONS = [
     [0.1, -np.inf, 0.2],
     "left",
     None,
+    np.array([0.1, 0.2j, 0.0]),  # numpy's conversion to floats would drop the imaginary part
 ]
 
 
@@ -195,6 +196,28 @@ def test_a_rejected_action_raises_and_leaves_the_state_unchanged(env_id, bad_act
         for key in expected[0]:
             np.testing.assert_array_equal(expected[0][key], got[0][key])
         assert expected[1:4] == got[1:4]
+
+
+@pytest.mark.parametrize("env_id", vs_gym.ENV_IDS)
+def test_bad_reset_arguments_raise_value_error_and_change_nothing(env_id):
+    env, twin = make(env_id, noise_std=0.5), make(env_id, noise_std=0.5)
+    env.reset(seed=np.int64(4)), twin.reset(seed=4)  # numpy's integers are seeds too
+    for seed, options, named in (
+        (-1, None, "seed must be an integer >= 0"),
+        (1.5, None, "seed must be an integer >= 0"),
+        (None, {"reset_mask": np.array([True])}, "options must be None or an empty dict"),
+        (None, [1], "options must be None or an empty dict"),
+    ):
+        with pytest.raises(ValueError, match=named):
+            env.reset(seed=seed, options=options)
+    for action in actions_for(4, 6):
+        expected, got = twin.step(action), env.step(action)
+        for key in expected[0]:
+            np.testing.assert_array_equal(expected[0][key], got[0][key])
+        assert expected[1:4] == got[1:4]
+    env.reset(seed=4, options={})  # an empty options dict is Gymnasium's checkers' and SB3's
+    twin.reset(seed=4)
+    np.testing.assert_array_equal(env.step(np.zeros(3))[0]["features"], twin.step(np.zeros(3))[0]["features"])
 
 
 def test_out_of_range_actions_are_clipped_and_flagged():

@@ -38,7 +38,7 @@ from vs_gym.rig import StereoRig
 from vs_gym.stage import Stage
 from vs_gym.target import DotTarget
 from vs_gym.tasks import Task, make_task
-from vs_gym.validation import check_choice, check_integer, check_number
+from vs_gym.validation import check_choice, check_integer, check_number, check_seed
 
 _sqrt = math.sqrt
 
@@ -301,8 +301,17 @@ class StereoServoEnv(gym.Env):
 
     # --- gymnasium API --------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Plan and teach a new episode; the stage starts at the task's start pose."""
-        super().reset(seed=seed)
+        """Plan and teach a new episode; the stage starts at the task's start pose.
+
+        Raises
+        ------
+        ValueError
+            If ``options`` is not None or an empty dict (the env takes no reset options), or
+            ``seed`` is not None or an integer >= 0; the env is unchanged.
+        """
+        if options is not None and (not isinstance(options, dict) or options):
+            raise ValueError(f"options must be None or an empty dict (the env takes none), got {options!r}")
+        super().reset(seed=check_seed("seed", seed))
         start, self._desired_joints, self._desired_pair, self._detection_rng, self._noise_rng = self._begin_episode(
             self.np_random
         )
@@ -427,6 +436,8 @@ class StereoServoEnv(gym.Env):
     @staticmethod
     def _action_values(action) -> tuple[float, float, float]:
         """The three action values as floats, or ValueError naming the allowed shape and range."""
+        if np.iscomplexobj(action):  # numpy's conversion would drop the imaginary parts
+            raise ValueError(f"action must be {_ACTION_RULE}; got complex values {action!r}")
         try:
             values = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):

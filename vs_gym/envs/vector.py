@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 from vs_gym.envs.stereo_positioning import StereoPositioningEnv
 from vs_gym.envs.stereo_servo_env import _ACTION_RULE, RENDER_PATH_LENGTH, StereoServoEnv, feature_errors
 from vs_gym.envs.stereo_tracking import StereoTrackingEnv
-from vs_gym.validation import check_integer
+from vs_gym.validation import check_integer, check_seed
 
 #: The info entry of an episode that ended because a dot left an image, as the single env's.
 _LEFT_THE_IMAGE = "a dot left the image of a camera"
@@ -166,6 +166,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._pending_head = 0
         self._autoreset = np.zeros(n, dtype=bool)
         self._any_autoreset = False
+        # Whether reset() was called: a step before it has no episode to step.
+        self._has_reset = False
         self._features = np.zeros((n, m))
         # The "_key" mask of an entry every env has: one read-only array shared by those entries.
         self._every_env = np.ones(n, dtype=bool)
@@ -228,9 +230,16 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         Raises
         ------
         ValueError
-            If ``seed`` is not an integer >= 0, None, or a list of ``num_envs`` seeds, or
-            ``reset_mask`` is not a boolean array of shape ``(num_envs,)``.
+            If ``seed`` is not an integer >= 0, None, or a list of ``num_envs`` such seeds (or
+            None), ``options`` holds another key than ``reset_mask``, or ``reset_mask`` is not a
+            boolean array of shape ``(num_envs,)`` or comes before the first reset; no env changes.
         """
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options must be None or a dict, got {options!r}")
+        unknown = sorted(str(key) for key in (options or {}) if key != "reset_mask")
+        if unknown:
+            # A misspelt reset_mask would otherwise reset every env.
+            raise ValueError(f"options may only hold 'reset_mask', got {', '.join(map(repr, unknown))}")
         mask = None if options is None else options.get("reset_mask")
         if mask is not None:
             mask = np.asarray(mask)
@@ -244,9 +253,13 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         elif isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
                 raise ValueError(f"seed must be an integer or a list of {self.num_envs} seeds, got {len(seed)} seeds")
-            seeds = list(seed)
+            # Every seed checked before any env is reseeded (numpy's integers as Python's, as a single seed).
+            seeds = [check_seed(f"seed[{index}]", env_seed) for index, env_seed in enumerate(seed)]
         else:
             seeds = [check_integer("seed", seed, low=0) + i for i in range(self.num_envs)]
+        if mask is not None and not self._has_reset:
+            raise ValueError("options['reset_mask'] needs a first reset() of every env")
+        self._has_reset = True
         if mask is not None:
             indices = np.flatnonzero(mask)
             for index in indices.tolist():
@@ -277,7 +290,11 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         ------
         ValueError
             If ``actions`` does not have shape ``(num_envs, 3)`` or is not finite; no env changes.
+        gymnasium.error.ResetNeeded
+            If ``reset()`` was not called yet (as ``gym.make``'s envs raise).
         """
+        if not self._has_reset:
+            raise gym.error.ResetNeeded("Cannot call step() before calling reset()")
         commands = _commands(actions, self.num_envs)
         n = self.num_envs
         any_resetting = self._any_autoreset
@@ -594,8 +611,10 @@ def _commands(actions, n: int) -> np.ndarray:
     Raises
     ------
     ValueError
-        If ``actions`` is not a numeric array of shape ``(n, 3)`` (its values' finiteness is the step's test).
+        If ``actions`` is not a real numeric array of shape ``(n, 3)`` (its values' finiteness is the step's test).
     """
+    if np.iscomplexobj(actions):  # numpy's conversion would drop the imaginary parts
+        raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got complex values")
     try:
         commands = np.asarray(actions, dtype=np.float64)
     except (TypeError, ValueError):
