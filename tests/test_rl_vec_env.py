@@ -101,6 +101,27 @@ def test_the_adapter_rejects_mismatched_vector_envs_and_too_few_envs():
         make_servoing_vec_env(TRACKING, 1, (0.0, 0.5), **TINY)
 
 
+def test_a_bad_row_of_actions_steps_no_env_of_any_noise_level():
+    """A non-finite or misshapen action is refused before any native vector env steps: the
+    adapter then runs exactly as one that never saw it (the DummyVecEnv path)."""
+    adapter = make_servoing_vec_env(TRACKING, 4, (0.0, 0.5), **TINY)
+    reference = dummy_vec_env(TRACKING, 4, (0.0, 0.5), **TINY)
+    adapter.seed(3), reference.seed(3)
+    adapter.reset(), reference.reset()
+    with_nan = np.zeros((4, 3), np.float32)
+    with_nan[1, 0] = np.nan  # env 1: the second noise level's native env, stepped after the first's
+    actions = np.random.default_rng(3).uniform(-1, 1, (12, 4, 3)).astype(np.float32)
+    for step, action in enumerate(actions):
+        for bad in (with_nan, np.zeros((3, 3)), np.zeros(4)):
+            with pytest.raises(ValueError, match="actions must be"):
+                adapter.step(bad)
+        observation, reward, done, _ = adapter.step(action)
+        expected_observation, expected_reward, expected_done, _ = reference.step(action)
+        np.testing.assert_array_equal(observation, expected_observation, err_msg=f"step {step}")
+        np.testing.assert_array_equal(reward, expected_reward, err_msg=f"step {step}")
+        np.testing.assert_array_equal(done, expected_done, err_msg=f"step {step}")
+
+
 def test_masked_reset_resets_only_the_masked_envs_on_their_own_streams(vector_and_singles):
     envs, singles = vector_and_singles(TRACKING, 3, 20, **TINY)
     action = np.full((3, 3), 0.3, dtype=np.float32)

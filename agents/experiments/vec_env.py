@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from vs_gym.envs.vector import check_actions
 from vs_gym.validation import check_integer, check_number
 from vs_gym.wrappers import DEFAULT_EXIT_PENALTY_STEPS, DEFAULT_FEATURE_SCALE, ServoingObservation, servoing_observation
 
@@ -102,7 +103,15 @@ class ServoingVecEnv(VecEnv):
         return self._flat(raw)
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
+        """Take the actions ``(num_envs, 3)`` of the next step.
+
+        Raises
+        ------
+        ValueError
+            If they are not of that shape or not finite (checked here, before any native vector
+            env steps, so that a bad row leaves every env as it was).
+        """
+        self._actions = check_actions(actions, self.num_envs)
 
     def step_wait(self):
         n = self.num_envs

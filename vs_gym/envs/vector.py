@@ -624,6 +624,21 @@ def _commands(actions, n: int) -> np.ndarray:
     return commands
 
 
+def check_actions(actions, n: int) -> np.ndarray:
+    """The actions of ``n`` envs as float64 ``(n, 3)``, checked as a step checks them, for a caller
+    that steps several vector envs with rows of one batch (all or none of them must step).
+
+    Raises
+    ------
+    ValueError
+        If ``actions`` is not a real numeric array of shape ``(n, 3)`` with finite values.
+    """
+    commands = _commands(actions, n)
+    if not np.isfinite(commands).all():
+        raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got non-finite values")
+    return commands
+
+
 def _expand_info(info: dict, indices: np.ndarray, n: int) -> dict:
     """An info of the envs ``indices`` as a batch info of ``n`` envs (the others masked out)."""
     expanded = {}
