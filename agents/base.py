@@ -47,6 +47,22 @@ class Agent:
         raise NotImplementedError
 
 
+def episode_starts(episode_start, n_envs: int) -> np.ndarray:
+    """``predict``'s ``episode_start`` as a boolean array: one value per env, or one for all of them.
+
+    Raises
+    ------
+    ValueError
+        If it holds neither ``n_envs`` values nor one.
+    """
+    starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+    if len(starts) != n_envs and len(starts) != 1:
+        raise ValueError(
+            f"episode_start must hold one bool per env ({n_envs}) or one for all of them, got {len(starts)}"
+        )
+    return starts
+
+
 class Exploration:
     """The initial exploratory moves: each joint alone by a small step (paper section 1).
 
@@ -331,12 +347,12 @@ class ServoAgent(Agent):
         if not batched:
             features, joints, desired = features[None], joints[None], desired[None]
         n_envs = len(features)
+        # Checked before anything changes: a refused call leaves the agent as it was.
+        starts = None if episode_start is None else episode_starts(episode_start, n_envs)
         if self._estimator is None or self._estimator.n_envs != n_envs:
             self._start_batch(n_envs)
-        if episode_start is not None:
-            starts = np.asarray(episode_start, bool).reshape(-1)
-            if any_true(starts):
-                self._start_episodes(starts)
+        if starts is not None and any_true(starts):
+            self._start_episodes(starts)
         previous_desired, ready = self._learn(joints, features, desired)
         actions = self._act(joints, features, desired, previous_desired, ready).astype(np.float32)
         return (actions if batched else actions[0]), state

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.base import Agent
+from agents.base import Agent, episode_starts
 from vs_gym.validation import check_choice
 from vs_gym.wrappers import DEFAULT_FEATURE_SCALE, ServoingObservation, servoing_observation
 
@@ -618,10 +618,11 @@ class SB3Agent(Agent):
                 f"{self.name} was trained with {self.n_features // 4} points ({self.n_features} features); "
                 f"the observation has {desired.shape[-1]} features ({desired.shape[-1] // 4} points)"
             )
+        starts = None if episode_start is None else episode_starts(episode_start, len(desired))
         if self._previous_desired is None or self._previous_desired.shape != desired.shape:
             self._previous_desired = desired.copy()
-        if episode_start is not None:
-            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+        if starts is not None:
+            starts = np.broadcast_to(starts, len(desired))
             self._previous_desired[starts] = desired[starts]
         flat = servoing_observation(
             parts["features"], desired, self._previous_desired, parts["joints"], **self.observation_options

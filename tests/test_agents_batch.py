@@ -145,3 +145,30 @@ def test_normalise_scales_each_step_as_a_whole_and_zeroes_unusable_ones():
     np.testing.assert_array_equal(agent.normalise(steps[1]), expected[1])
     np.testing.assert_array_equal(agent.normalise(steps[:1]), np.array(expected[:1]))
     np.testing.assert_array_equal(agent.normalise(None), np.zeros(3))
+
+
+@pytest.mark.parametrize("name", ["KALMAN", "FUNDMAT"])
+def test_an_episode_start_of_the_wrong_length_is_refused_and_changes_nothing(name):
+    """The refused call names ``episode_start``; the agent then acts as a twin that never saw it."""
+    envs = gym.make_vec("vs_gym/StereoTracking-v0", num_envs=3, n_points=3, noise_std=0.5)
+    agent, twin = agents.make(name, env=envs), agents.make(name, env=envs)
+    observation, _ = envs.reset(seed=4)
+    starts = np.ones(3, bool)
+    for step in range(12):
+        for wrong in (np.ones(2, bool), np.zeros(5, bool)):
+            with pytest.raises(ValueError, match=r"episode_start must hold one bool per env \(3\)"):
+                agent.predict(observation, episode_start=wrong)
+        actions, _ = agent.predict(observation, episode_start=starts)
+        expected, _ = twin.predict(observation, episode_start=starts)
+        np.testing.assert_array_equal(actions, expected, err_msg=f"step {step}")
+        observation, _, terminated, truncated, _ = envs.step(actions)
+        starts = terminated | truncated
+
+
+def test_a_single_episode_start_is_every_envs():
+    envs = gym.make_vec("vs_gym/StereoTracking-v0", num_envs=3, n_points=3)
+    agent, twin = agents.make("RLS", env=envs), agents.make("RLS", env=envs)
+    observation, _ = envs.reset(seed=4)
+    np.testing.assert_array_equal(
+        agent.predict(observation, episode_start=True)[0], twin.predict(observation, episode_start=np.ones(3, bool))[0]
+    )

@@ -369,3 +369,17 @@ def test_train_sac_example_trains_and_scores_beside_the_classical_agents(tmp_pat
     assert len(records) == 3 * 2  # SB3, FUNDMAT, ORACLE at noise 0 and 0.5 px, one seed
     assert {record["agent"] for record in records} == {f"SB3:{tmp_path / 'sac'}", "FUNDMAT", "ORACLE"}
     assert "FUNDMAT" in capsys.readouterr().out
+
+
+def test_a_policy_on_a_batch_refuses_an_episode_start_of_the_wrong_length_and_takes_one_for_all(tiny_run):
+    path, _ = tiny_run
+    envs = gym.make_vec("vs_gym/StereoTracking-v0", num_envs=3, n_points=3, n_trajectories=1, points_per_trajectory=6)
+    agent, twin = SB3Agent.load(path, env=envs), SB3Agent.load(path, env=envs)
+    observation, _ = envs.reset(seed=1)
+    with pytest.raises(ValueError, match=r"episode_start must hold one bool per env \(3\)"):
+        agent.predict(observation, episode_start=np.ones(2, bool))
+    for step in range(4):
+        actions, _ = agent.predict(observation, episode_start=step == 0)  # one value: every env's
+        expected, _ = twin.predict(observation, episode_start=np.full(3, step == 0))
+        np.testing.assert_array_equal(actions, expected, err_msg=f"step {step}")
+        observation, *_ = envs.step(actions)
