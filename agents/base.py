@@ -348,6 +348,13 @@ class ServoAgent(Agent):
             features, joints, desired = features[None], joints[None], desired[None]
         n_envs = len(features)
         # Checked before anything changes: a refused call leaves the agent as it was.
+        n_features = self.context.n_features
+        if n_features is not None and features.shape[-1] != n_features:
+            # Another rig's observations would run on this one's F and noise (or fail in numpy).
+            raise ValueError(
+                f"{self.name or 'the agent'} was built for observations of {n_features} features, "
+                f"got {features.shape[-1]}"
+            )
         starts = None if episode_start is None else episode_starts(episode_start, n_envs)
         if self._estimator is None or self._estimator.n_envs != n_envs:
             self._start_batch(n_envs)

@@ -172,3 +172,18 @@ def test_a_single_episode_start_is_every_envs():
     np.testing.assert_array_equal(
         agent.predict(observation, episode_start=True)[0], twin.predict(observation, episode_start=np.ones(3, bool))[0]
     )
+
+
+def test_an_agent_refuses_observations_of_another_point_count_and_changes_nothing():
+    five, two = (gym.make_vec("vs_gym/StereoTracking-v0", num_envs=2, n_points=n) for n in (5, 2))
+    agent, twin = agents.make("KALMAN", env=five), agents.make("KALMAN", env=five)
+    observation, _ = five.reset(seed=6)
+    other, _ = two.reset(seed=6)
+    starts = np.ones(2, bool)
+    for step in range(10):
+        with pytest.raises(ValueError, match="KALMAN was built for observations of 20 features, got 8"):
+            agent.predict(other, episode_start=starts)
+        actions, _ = agent.predict(observation, episode_start=starts)
+        np.testing.assert_array_equal(actions, twin.predict(observation, episode_start=starts)[0], err_msg=f"{step}")
+        observation, _, terminated, truncated, _ = five.step(actions)
+        starts = terminated | truncated
