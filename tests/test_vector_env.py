@@ -195,7 +195,7 @@ def test_render_shows_the_first_env_and_bad_actions_change_nothing():
 @pytest.mark.parametrize("env_id", vs_gym.ENV_IDS)
 def test_bad_reset_arguments_and_actions_raise_value_error_and_change_nothing(env_id):
     """Every refused call names its argument, and the envs then step as a fresh batch under the same actions."""
-    options = options_for(env_id, noise_std=[0.0, 0.5])
+    options = options_for(env_id, noise_std=[0.0, 0.5], render_mode="rgb_array")
     envs, twin = gym.make_vec(env_id, num_envs=2, **options), gym.make_vec(env_id, num_envs=2, **options)
     envs.reset(seed=[np.int64(5), np.int64(6)])  # numpy's integers, as a single seed's
     twin.reset(seed=5)
@@ -208,6 +208,7 @@ def test_bad_reset_arguments_and_actions_raise_value_error_and_change_nothing(en
             (None, {"resetmask": np.array([True, False])}, "options may only hold 'reset_mask', got 'resetmask'"),
             (None, [1], "options must be None or a dict"),
             (None, {"reset_mask": np.array([1, 0])}, r"reset_mask'\] must be a boolean array of shape \(2,\)"),
+            (None, {"reset_mask": np.zeros(2, bool)}, r"reset_mask'\] must hold at least one True value"),
         ):
             with pytest.raises(ValueError, match=named):
                 envs.reset(seed=seed, options=reset_options)
@@ -219,6 +220,7 @@ def test_bad_reset_arguments_and_actions_raise_value_error_and_change_nothing(en
             np.testing.assert_array_equal(got[0][key], expected[0][key], err_msg=f"step {step} {key}")
         for got_values, expected_values in zip(got[1:4], expected[1:4], strict=True):
             np.testing.assert_array_equal(got_values, expected_values)
+    np.testing.assert_array_equal(envs.render(), twin.render())
 
 
 def test_a_step_or_a_masked_reset_before_the_first_reset_is_refused():

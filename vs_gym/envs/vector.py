@@ -232,7 +232,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         ValueError
             If ``seed`` is not an integer >= 0, None, or a list of ``num_envs`` such seeds (or
             None), ``options`` holds another key than ``reset_mask``, or ``reset_mask`` is not a
-            boolean array of shape ``(num_envs,)`` or comes before the first reset; no env changes.
+            boolean array of shape ``(num_envs,)`` with a True value or comes before the first
+            reset; no env changes.
         """
         if options is not None and not isinstance(options, dict):
             raise ValueError(f"options must be None or a dict, got {options!r}")
@@ -248,6 +249,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
                     f"options['reset_mask'] must be a boolean array of shape ({self.num_envs},), "
                     f"got {mask.dtype} of shape {mask.shape}"
                 )
+            if not mask.any():  # as Gymnasium's SyncVectorEnv
+                raise ValueError(f"options['reset_mask'] must hold at least one True value, got {mask}")
         if seed is None:
             seeds = [None] * self.num_envs
         elif isinstance(seed, (list, tuple)):
