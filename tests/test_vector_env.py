@@ -205,6 +205,8 @@ def test_bad_reset_arguments_and_actions_raise_value_error_and_change_nothing(en
             ([5, -1], None, r"seed\[1\] must be an integer >= 0"),
             ([5, 1.5], None, r"seed\[1\] must be an integer >= 0"),
             ([1, 2, 3], None, "a list of 2 seeds, got 3"),
+            (-1, None, r"seed must be None, an integer >= 0 \(env i then gets seed \+ i\) or a list of 2 seeds"),
+            (np.array([5, 6]), None, "or a list of 2 seeds, got array"),
             (None, {"resetmask": np.array([True, False])}, "options may only hold 'reset_mask', got 'resetmask'"),
             (None, [1], "options must be None or a dict"),
             (None, {"reset_mask": np.array([1, 0])}, r"reset_mask'\] must be a boolean array of shape \(2,\)"),

@@ -259,7 +259,14 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             # Every seed checked before any env is reseeded (numpy's integers as Python's, as a single seed).
             seeds = [check_seed(f"seed[{index}]", env_seed) for index, env_seed in enumerate(seed)]
         else:
-            seeds = [check_integer("seed", seed, low=0) + i for i in range(self.num_envs)]
+            try:
+                first = check_integer("seed", seed, low=0)
+            except ValueError:
+                raise ValueError(
+                    f"seed must be None, an integer >= 0 (env i then gets seed + i) or a list of "
+                    f"{self.num_envs} seeds, got {seed!r}"
+                ) from None
+            seeds = [first + i for i in range(self.num_envs)]
         if mask is not None and not self._has_reset:
             raise ValueError("options['reset_mask'] needs a first reset() of every env")
         self._has_reset = True
