@@ -282,15 +282,17 @@ class AgentContext:
         env : gymnasium.Env or gymnasium.vector.VectorEnv
             A vs-gym servoing env (wrapped or not), or a vector env of them (the native one of
             ``gym.make_vec`` or a ``SyncVectorEnv``): the measurements are then made on its
-            first env (every env of a vector env is the same rig) and the privileged channels
+            first env (every env of a vector env is the same rig), or with a sequence of seeds
+            on each env with its seed (its own added noise), and the privileged channels
             return one row per env.
         seed : int or sequence of int
             Seed (>= 0) of the measurements: the weak calibration
             (``env.unwrapped.calibrate(seed=...)``) and the noise measurement at rest
             (``env.unwrapped.measure_noise(seed=...)``) each draw from their own stream derived
             from it (:func:`derived_seed`), so they neither touch the episode's streams nor
-            depend on each other. A sequence, one seed per env of a batch of runs, gives the
-            measured values per env (:meth:`stack` of the contexts of the single runs).
+            depend on each other. A sequence, one seed per env of a batch of runs (as many as
+            a vector env's envs), gives the measured values per env (:meth:`stack` of the
+            contexts of the single runs).
         privileged : bool
             Bind the ground-truth channels to the live env: ``jacobian_source`` is
             ``env.unwrapped.true_jacobian`` and ``reference_source`` is
@@ -314,7 +316,14 @@ class AgentContext:
             seeds = [check_seed("seed", value, allow_none=False) for value in seed]
             if not seeds:
                 raise ValueError("seed must be an integer >= 0 or a non-empty sequence of them, got []")
-            singles = [cls.from_env(env, value, False, calibration_poses, noise_frames) for value in seeds]
+            envs = _sub_envs(env)
+            n_envs = len(envs) if envs is not None else getattr(env, "num_envs", None)
+            if n_envs is not None and len(seeds) != n_envs:
+                raise ValueError(f"seed must hold one seed per env of the vector env ({n_envs}), got {len(seeds)}")
+            # Env i's values measured on env i: with its own added noise when the envs' differ.
+            singles = [
+                cls._measured(env, value, calibration_poses, noise_frames, index) for index, value in enumerate(seeds)
+            ]
             channels = {}
             if privileged:
                 channels = {name: _batched_channel(env, name) for name in ("true_jacobian", "future_desired")}
@@ -322,20 +331,35 @@ class AgentContext:
                 singles, jacobian_source=channels.get("true_jacobian"), reference_source=channels.get("future_desired")
             )
         seed = check_seed("seed", seed, allow_none=False)
-        envs = _sub_envs(env)
-        unwrapped = (env if envs is None else envs[0]).unwrapped
-        calibration = unwrapped.calibrate(n_poses=calibration_poses, seed=derived_seed(seed, CALIBRATION_STREAM))
-        noise_std = unwrapped.measure_noise(n_frames=noise_frames, seed=derived_seed(seed, NOISE_MEASUREMENT_STREAM))
-        jacobian_source = reference_source = None
+        channels = {}
         if privileged:
-            jacobian_source = _batched_channel(env, "true_jacobian")
-            reference_source = _batched_channel(env, "future_desired")
+            channels = {"jacobian_source": _batched_channel(env, "true_jacobian")}
+            channels["reference_source"] = _batched_channel(env, "future_desired")
+        return cls._measured(env, seed, calibration_poses, noise_frames, **channels)
+
+    @classmethod
+    def _measured(
+        cls, env, seed: int, calibration_poses: int, noise_frames: int, index: int = 0, **channels
+    ) -> AgentContext:
+        """The context of env ``index`` of ``env`` (a single env: itself) measured with ``seed``, with ``channels``."""
+        envs = _sub_envs(env)
+        if envs is not None:
+            unwrapped, which = envs[index].unwrapped, {}
+        else:
+            unwrapped = env.unwrapped
+            # A native vector env measures env index with its added noise (index 0: as a single env's call).
+            which = {"index": index} if index and getattr(env, "num_envs", None) is not None else {}
+        calibration = unwrapped.calibrate(
+            n_poses=calibration_poses, seed=derived_seed(seed, CALIBRATION_STREAM), **which
+        )
+        noise_std = unwrapped.measure_noise(
+            n_frames=noise_frames, seed=derived_seed(seed, NOISE_MEASUREMENT_STREAM), **which
+        )
         return cls(
             joint_step_limit=unwrapped.joint_step_limit,
             n_features=int(_observation_space(env)["features"].shape[-1]),
             fundamental_matrix=calibration.fundamental_matrix,
             calibration_residual_px=float(calibration.rms_distance_px),
             feature_noise_std=float(noise_std),
-            jacobian_source=jacobian_source,
-            reference_source=reference_source,
+            **channels,
         )

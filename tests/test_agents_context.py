@@ -27,6 +27,9 @@ from vs_gym.metrics import EpisodeRecorder, index_0
 LIMIT = np.array([6.0, 3.0, 4.0])
 
 
+TRACKING_ID = "vs_gym/StereoTracking-v0"
+
+
 def tracking_env(**options):
     return gym.make("vs_gym/StereoTracking-v0", n_points=5, **{"n_trajectories": 4, **options})
 
@@ -497,6 +500,25 @@ def test_the_context_of_a_batch_holds_each_seeds_measurements():
         np.testing.assert_array_equal(getattr(stacked, name), getattr(batch, name))
     with pytest.raises(ValueError, match="writeable|read-only"):
         batch.feature_noise_std[0] = 1.0
+
+
+@pytest.mark.parametrize("mode", ["vector_entry_point", "sync"])
+def test_the_context_of_a_vector_env_of_mixed_noise_measures_each_env_with_its_own_noise(mode):
+    """Env i's measured values are those of a single env of env i's noise with env i's seed."""
+    stds, seeds = [0.0, 2.0, 0.5], [3, 8, 1]
+    if mode == "sync":
+        envs = gym.vector.SyncVectorEnv([lambda std=std: gym.make(TRACKING_ID, noise_std=std) for std in stds])
+    else:
+        envs = gym.make_vec(TRACKING_ID, num_envs=3, noise_std=stds)
+    batch = agents.AgentContext.from_env(envs, seed=seeds)
+    for row, (std, seed) in enumerate(zip(stds, seeds, strict=True)):
+        single = agents.AgentContext.from_env(gym.make(TRACKING_ID, noise_std=std), seed=seed)
+        np.testing.assert_array_equal(batch.fundamental_matrix[row], single.fundamental_matrix)
+        assert batch.feature_noise_std[row] == single.feature_noise_std
+        assert batch.calibration_residual_px[row] == single.calibration_residual_px
+    assert batch.feature_noise_std[1] > 1.5 > 0.3 > batch.feature_noise_std[0]  # the 2 px env's own noise
+    with pytest.raises(ValueError, match=r"seed must hold one seed per env of the vector env \(3\), got 2"):
+        agents.AgentContext.from_env(envs, seed=[3, 8])
 
 
 def test_a_batch_context_is_validated_and_fits_only_its_batch():
