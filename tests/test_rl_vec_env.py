@@ -101,6 +101,16 @@ def test_the_adapter_rejects_mismatched_vector_envs_and_too_few_envs():
         make_servoing_vec_env(TRACKING, 1, (0.0, 0.5), **TINY)
 
 
+@pytest.mark.parametrize("level", ["contaminated(p=0.3,outlier=5)", 0.5])
+def test_one_noise_level_given_alone_is_every_envs(level):
+    alone, listed = (make_servoing_vec_env(TRACKING, 3, noise, **TINY) for noise in (level, [level]))
+    assert len(alone.vector_envs) == 1 and alone.vector_envs[0].noise_models == listed.vector_envs[0].noise_models
+    alone.seed(2), listed.seed(2)
+    np.testing.assert_array_equal(alone.reset(), listed.reset())
+    action = np.full((3, 3), 0.4, np.float32)
+    np.testing.assert_array_equal(alone.step(action)[0], listed.step(action)[0])
+
+
 def test_a_bad_row_of_actions_steps_no_env_of_any_noise_level():
     """A non-finite or misshapen action is refused before any native vector env steps: the
     adapter then runs exactly as one that never saw it (the DummyVecEnv path)."""

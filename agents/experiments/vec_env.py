@@ -226,8 +226,9 @@ def make_servoing_vec_env(
         A vs-gym id (``vs_gym/StereoTracking-v0``, ``vs_gym/StereoPositioning-v0``).
     n_envs : int
         Number of envs (>= 1, and >= ``len(noise)``).
-    noise : sequence of float or str
-        Noise per env, cycled: a Gaussian std (px) or any spec of :func:`vs_gym.noise.make_noise`.
+    noise : sequence of float or str, or one of them
+        Noise per env, cycled: a Gaussian std (px) or any spec of :func:`vs_gym.noise.make_noise`
+        (one given alone is every env's).
     feature_scale, exit_penalty_steps : float
         As for :class:`~vs_gym.wrappers.ServoingObservation`.
     **env_options
@@ -237,7 +238,8 @@ def make_servoing_vec_env(
 
     import vs_gym  # noqa: F401  (registers the environments)
 
-    noise = list(noise)
+    # One level given alone (a std, or a spec, which list() would split into its characters).
+    noise = [noise] if isinstance(noise, (str, int, float)) else list(noise)
     if not noise:
         raise ValueError("noise must list at least one noise level, got none")
     n_envs = check_integer("n_envs", n_envs, low=len(noise))
