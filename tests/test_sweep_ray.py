@@ -44,3 +44,21 @@ def test_backend_and_address_are_checked():
         check_backend("process", "auto")
     with pytest.raises(SystemExit):
         cli.main(["compare", "--agents", "RLS", "--points", "3", "--address", "auto"])
+
+
+def test_an_address_where_no_cluster_answers_is_one_error_before_any_run(tmp_path, capsys):
+    """Ray would retry such an address for minutes; the comparison says at once that nothing answers there."""
+    pytest.importorskip("ray")
+    import socket
+
+    with socket.socket() as listener:  # a port of this host that is surely closed: bound, then released
+        listener.bind(("127.0.0.1", 0))
+        port = listener.getsockname()[1]
+    settings = {"agents": ["FIXED"], "points": [2], "trajectories": 1}
+    for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}"):
+        with pytest.raises(ConnectionError, match=f"nothing answers at 127.0.0.1:{port}"):
+            compare(out=tmp_path / "out", backend="ray", address=address, figures=False, **settings)
+    assert not (tmp_path / "out" / "runs.jsonl").exists() or not (tmp_path / "out" / "runs.jsonl").read_text()
+    arguments = ["compare", "--agents", "FIXED", "--points", "2", "--trajectories", "1", "--quiet", "--no-figures"]
+    assert cli.main([*arguments, "--backend", "ray", "--address", f"127.0.0.1:{port}"]) == 1
+    assert f"vs-gym compare: address '127.0.0.1:{port}': nothing answers" in capsys.readouterr().err

@@ -272,7 +272,7 @@ def run_compare(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         where = f"; the finished runs are kept in {args.out}, rerun the same command to continue" if args.out else ""
         print(f"\ninterrupted{where}", file=sys.stderr)
         return 130
-    except WorkerError as error:
+    except (WorkerError, ConnectionError) as error:
         print(f"\nvs-gym compare: {error}", file=sys.stderr)
         return 1
     finally:

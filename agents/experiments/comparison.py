@@ -59,6 +59,7 @@ import multiprocessing
 import numbers
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -944,6 +945,8 @@ def compare(
         or ``backend="ray"`` without Ray installed.
     WorkerError
         If a worker process died mid-run; the runs finished so far are stored in ``out``.
+    ConnectionError
+        With ``address``, if no Ray cluster can be joined there (before any run).
     KeyboardInterrupt
         When interrupted; the runs finished so far are stored in ``out``.
     """
@@ -1120,6 +1123,24 @@ def check_backend(backend: str, address: str | None = None) -> None:
             raise ValueError("backend 'ray' needs Ray: pip install 'vs-gym[ray]' (or pip install 'ray>=2.9')")
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """ConnectionError if nothing answers at a ``HOST:PORT`` (or ``ray://HOST:PORT``) address.
+
+    Ray retries an unreachable cluster address for minutes before it fails; a plain TCP
+    connection tells at once. Other forms (``auto``) are left to Ray, which fails fast.
+    """
+    host, colon, port = address.strip().removeprefix("ray://").rpartition(":")
+    if not colon or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        raise ConnectionError(
+            f"address {address!r}: nothing answers at {host}:{port} ({error.strerror or error}); "
+            "start the cluster with `ray start --head` or give its address"
+        ) from None
+
+
 def _run_ray(units, jobs: int, jobs_given: bool, address: str | None, imports: tuple[str, ...], finish) -> None:
     """Run the units as Ray tasks (one CPU each), storing each unit's records as soon as it is back.
 
@@ -1136,7 +1157,11 @@ def _run_ray(units, jobs: int, jobs_given: bool, address: str | None, imports: t
         if address is None:
             ray.init(num_cpus=jobs, **options)
         else:
-            ray.init(address=address.strip(), **options)
+            _check_reachable(address)
+            try:
+                ray.init(address=address.strip(), **options)
+            except (ConnectionError, ValueError, RuntimeError) as error:  # no cluster there, no Ray Client
+                raise ConnectionError(f"address {address!r}: cannot join a Ray cluster there: {error}") from None
     remote = ray.remote(num_cpus=1, max_retries=0)(_run_unit_with_imports)
     limit = jobs if (jobs_given or address is None) else len(units)
     waiting = list(units)
