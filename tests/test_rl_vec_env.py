@@ -111,6 +111,14 @@ def test_one_noise_level_given_alone_is_every_envs(level):
     np.testing.assert_array_equal(alone.step(action)[0], listed.step(action)[0])
 
 
+def test_a_second_reset_without_seeds_continues_the_streams_as_dummy_vec_env():
+    adapter = make_servoing_vec_env(TRACKING, 3, (0.0, 0.5), **TINY)
+    reference = dummy_vec_env(TRACKING, 3, (0.0, 0.5), **TINY)
+    adapter.seed(4), reference.seed(4)
+    for _ in range(3):  # seeded, then twice on the envs' own streams
+        np.testing.assert_array_equal(adapter.reset(), reference.reset())
+
+
 def test_a_bad_row_of_actions_steps_no_env_of_any_noise_level():
     """A non-finite or misshapen action is refused before any native vector env steps: the
     adapter then runs exactly as one that never saw it (the DummyVecEnv path)."""

@@ -225,6 +225,25 @@ def test_bad_reset_arguments_and_actions_raise_value_error_and_change_nothing(en
     np.testing.assert_array_equal(envs.render(), twin.render())
 
 
+@pytest.mark.parametrize("env_id", vs_gym.ENV_IDS)
+def test_a_reset_without_a_seed_continues_each_envs_stream_as_the_single_envs_does(env_id):
+    """Seeded once, then reset() per episode (Gymnasium's usage): env i runs the single env seeded
+    s + i and reset without a seed, whatever the steps in between."""
+    options = options_for(env_id, noise_std=0.5)
+    envs = gym.make_vec(env_id, num_envs=2, **options)
+    singles = [gym.make(env_id, **options) for _ in range(2)]
+    got = [envs.reset(seed=7)[0]]
+    expected = [[single.reset(seed=7 + index)[0] for index, single in enumerate(singles)]]
+    envs.step(np.full((2, 3), 0.3)), [single.step(np.full(3, 0.3)) for single in singles]
+    for _ in range(2):
+        got.append(envs.reset()[0])
+        expected.append([single.reset()[0] for single in singles])
+    for episode, (observation, single_observations) in enumerate(zip(got, expected, strict=True)):
+        for index, single_observation in enumerate(single_observations):
+            for key, value in single_observation.items():
+                np.testing.assert_array_equal(observation[key][index], value, err_msg=f"{episode} {index} {key}")
+
+
 def test_a_step_or_a_masked_reset_before_the_first_reset_is_refused():
     envs = gym.make_vec(TRACKING, num_envs=2)
     with pytest.raises(gym.error.ResetNeeded):

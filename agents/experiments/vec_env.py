@@ -35,8 +35,9 @@ class ServoingVecEnv(VecEnv):
     an env whose episode ended is reset in the same step (the native env's next-step autoreset
     is pre-empted by a masked reset) and its info carries ``terminal_observation`` and
     ``TimeLimit.truncated``; ``reset()`` returns only the observations; seeds passed with
-    :meth:`seed` apply at the next :meth:`reset` (``s + i`` for env ``i``), and without them a
-    reset draws fresh entropy, as SB3's ``DummyVecEnv``.
+    :meth:`seed` apply at the next :meth:`reset` (``s + i`` for env ``i``), and without them
+    each env continues its own random stream (fresh entropy the first time), as the envs of
+    SB3's ``DummyVecEnv`` do.
 
     Parameters
     ----------

@@ -219,7 +219,8 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
 
     # --- gymnasium API ------------------------------------------------------------------------
     def reset(self, *, seed: int | list | None = None, options: dict | None = None):
-        """Reset every env: env ``i`` from seed ``seed + i`` (a list: one seed per env; None: fresh entropy).
+        """Reset every env: env ``i`` from seed ``seed + i`` (a list: one seed per env; None: each env
+        continues its own random stream, as the single env's ``reset()``, from fresh entropy the first time).
 
         ``options={"reset_mask": mask}`` (Gymnasium's convention; a boolean array ``(num_envs,)``)
         resets only the envs of ``mask``, at once: each continues its own random stream, as the
@@ -285,7 +286,10 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             self._last_observation = observation
             return observation, info
         for index, env_seed in enumerate(seeds):
-            self._np_randoms[index], _ = seeding.np_random(env_seed)
+            # Without a seed an env continues its own stream, as the single env's reset() does
+            # (fresh entropy only for an env never seeded).
+            if env_seed is not None or self._np_randoms[index] is None:
+                self._np_randoms[index], _ = seeding.np_random(env_seed)
         self._autoreset[:] = False
         self._any_autoreset = False
         self._pending_head = 0
