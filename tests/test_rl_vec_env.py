@@ -101,6 +101,45 @@ def test_the_adapter_rejects_mismatched_vector_envs_and_too_few_envs():
         make_servoing_vec_env(TRACKING, 1, (0.0, 0.5), **TINY)
 
 
+@pytest.mark.parametrize("level", ["contaminated(p=0.3,outlier=5)", 0.5])
+def test_one_noise_level_given_alone_is_every_envs(level):
+    alone, listed = (make_servoing_vec_env(TRACKING, 3, noise, **TINY) for noise in (level, [level]))
+    assert len(alone.vector_envs) == 1 and alone.vector_envs[0].noise_models == listed.vector_envs[0].noise_models
+    alone.seed(2), listed.seed(2)
+    np.testing.assert_array_equal(alone.reset(), listed.reset())
+    action = np.full((3, 3), 0.4, np.float32)
+    np.testing.assert_array_equal(alone.step(action)[0], listed.step(action)[0])
+
+
+def test_a_second_reset_without_seeds_continues_the_streams_as_dummy_vec_env():
+    adapter = make_servoing_vec_env(TRACKING, 3, (0.0, 0.5), **TINY)
+    reference = dummy_vec_env(TRACKING, 3, (0.0, 0.5), **TINY)
+    adapter.seed(4), reference.seed(4)
+    for _ in range(3):  # seeded, then twice on the envs' own streams
+        np.testing.assert_array_equal(adapter.reset(), reference.reset())
+
+
+def test_a_bad_row_of_actions_steps_no_env_of_any_noise_level():
+    """A non-finite or misshapen action is refused before any native vector env steps: the
+    adapter then runs exactly as one that never saw it (the DummyVecEnv path)."""
+    adapter = make_servoing_vec_env(TRACKING, 4, (0.0, 0.5), **TINY)
+    reference = dummy_vec_env(TRACKING, 4, (0.0, 0.5), **TINY)
+    adapter.seed(3), reference.seed(3)
+    adapter.reset(), reference.reset()
+    with_nan = np.zeros((4, 3), np.float32)
+    with_nan[1, 0] = np.nan  # env 1: the second noise level's native env, stepped after the first's
+    actions = np.random.default_rng(3).uniform(-1, 1, (12, 4, 3)).astype(np.float32)
+    for step, action in enumerate(actions):
+        for bad in (with_nan, np.zeros((3, 3)), np.zeros(4)):
+            with pytest.raises(ValueError, match="actions must be"):
+                adapter.step(bad)
+        observation, reward, done, _ = adapter.step(action)
+        expected_observation, expected_reward, expected_done, _ = reference.step(action)
+        np.testing.assert_array_equal(observation, expected_observation, err_msg=f"step {step}")
+        np.testing.assert_array_equal(reward, expected_reward, err_msg=f"step {step}")
+        np.testing.assert_array_equal(done, expected_done, err_msg=f"step {step}")
+
+
 def test_masked_reset_resets_only_the_masked_envs_on_their_own_streams(vector_and_singles):
     envs, singles = vector_and_singles(TRACKING, 3, 20, **TINY)
     action = np.full((3, 3), 0.3, dtype=np.float32)

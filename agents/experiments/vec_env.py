@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from vs_gym.envs.vector import check_actions
 from vs_gym.validation import check_integer, check_number
 from vs_gym.wrappers import DEFAULT_EXIT_PENALTY_STEPS, DEFAULT_FEATURE_SCALE, ServoingObservation, servoing_observation
 
@@ -34,8 +35,9 @@ class ServoingVecEnv(VecEnv):
     an env whose episode ended is reset in the same step (the native env's next-step autoreset
     is pre-empted by a masked reset) and its info carries ``terminal_observation`` and
     ``TimeLimit.truncated``; ``reset()`` returns only the observations; seeds passed with
-    :meth:`seed` apply at the next :meth:`reset` (``s + i`` for env ``i``), and without them a
-    reset draws fresh entropy, as SB3's ``DummyVecEnv``.
+    :meth:`seed` apply at the next :meth:`reset` (``s + i`` for env ``i``), and without them
+    each env continues its own random stream (fresh entropy the first time), as the envs of
+    SB3's ``DummyVecEnv`` do.
 
     Parameters
     ----------
@@ -102,7 +104,15 @@ class ServoingVecEnv(VecEnv):
         return self._flat(raw)
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
+        """Take the actions ``(num_envs, 3)`` of the next step.
+
+        Raises
+        ------
+        ValueError
+            If they are not of that shape or not finite (checked here, before any native vector
+            env steps, so that a bad row leaves every env as it was).
+        """
+        self._actions = check_actions(actions, self.num_envs)
 
     def step_wait(self):
         n = self.num_envs
@@ -217,8 +227,9 @@ def make_servoing_vec_env(
         A vs-gym id (``vs_gym/StereoTracking-v0``, ``vs_gym/StereoPositioning-v0``).
     n_envs : int
         Number of envs (>= 1, and >= ``len(noise)``).
-    noise : sequence of float or str
-        Noise per env, cycled: a Gaussian std (px) or any spec of :func:`vs_gym.noise.make_noise`.
+    noise : sequence of float or str, or one of them
+        Noise per env, cycled: a Gaussian std (px) or any spec of :func:`vs_gym.noise.make_noise`
+        (one given alone is every env's).
     feature_scale, exit_penalty_steps : float
         As for :class:`~vs_gym.wrappers.ServoingObservation`.
     **env_options
@@ -228,7 +239,8 @@ def make_servoing_vec_env(
 
     import vs_gym  # noqa: F401  (registers the environments)
 
-    noise = list(noise)
+    # One level given alone (a std, or a spec, which list() would split into its characters).
+    noise = [noise] if isinstance(noise, (str, int, float)) else list(noise)
     if not noise:
         raise ValueError("noise must list at least one noise level, got none")
     n_envs = check_integer("n_envs", n_envs, low=len(noise))
