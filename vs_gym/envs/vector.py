@@ -627,7 +627,10 @@ def _commands(actions, n: int) -> np.ndarray:
     ValueError
         If ``actions`` is not a real numeric array of shape ``(n, 3)`` (its values' finiteness is the step's test).
     """
-    if np.iscomplexobj(actions):  # numpy's conversion would drop the imaginary parts
+    # (A real array, the usual case, skips the complex test's Python call; numpy's conversion
+    # would drop the imaginary parts of complex values.)
+    is_real_array = type(actions) is np.ndarray and actions.dtype.kind in "fiub"
+    if not is_real_array and np.iscomplexobj(actions):
         raise ValueError(f"actions must be, per env, {_ACTION_RULE}; got complex values")
     try:
         commands = np.asarray(actions, dtype=np.float64)
