@@ -302,3 +302,39 @@ def test_envs_in_and_out_of_step_draw_their_next_chunk_of_noise_like_the_single_
                 np.testing.assert_array_equal(observation[key][index], single_observation[key], err_msg=f"{step} {key}")
             assert reward[index] == single_reward
     assert envs.unwrapped._common_step is None  # the gathered path was taken
+
+
+@pytest.mark.parametrize("env_id", [TRACKING, POSITIONING])
+def test_changing_a_returned_observation_in_place_changes_nothing_the_env_returns_or_draws_later(env_id):
+    """A user's in-place change of an observation's arrays must not reach a masked reset's untouched
+    envs, nor the render: against a twin env stepped alike whose observations are left alone."""
+    options = {"noise_std": 0.5, "render_mode": "rgb_array", "max_episode_steps": 300}
+    changed, twin = (gym.make_vec(env_id, num_envs=3, **options) for _ in range(2))
+    actions = np.random.default_rng(5).uniform(-1, 1, (12, 3, 3))
+    for envs in (changed, twin):
+        envs.reset(seed=40)
+    for action in actions:
+        observation, *_ = changed.step(action)
+        for value in observation.values():
+            value[:] = -1.0  # the user's arrays, overwritten
+        twin_observation, *_ = twin.step(action)
+    np.testing.assert_array_equal(changed.render(), twin.render())
+    mask = {"reset_mask": np.array([True, False, True])}
+    got, _ = changed.reset(options=mask)
+    expected, _ = twin.reset(options=mask)
+    for key in expected:
+        np.testing.assert_array_equal(got[key], expected[key], err_msg=key)
+    # The untouched env's rows are its last step's (the twin's), not the changed arrays.
+    np.testing.assert_array_equal(got["features"][1], twin_observation["features"][1])
+    np.testing.assert_array_equal(changed.render(), twin.render())
+
+
+def test_changing_a_single_envs_observation_in_place_leaves_its_render_alone():
+    changed, twin = (gym.make(TRACKING, noise_std=0.5, render_mode="rgb_array") for _ in range(2))
+    for env in (changed, twin):
+        env.reset(seed=8)
+    for action in np.random.default_rng(6).uniform(-1, 1, (6, 3)):
+        observation, *_ = changed.step(action)
+        observation["features"][:] = 0.0
+        twin.step(action)
+    np.testing.assert_array_equal(changed.render(), twin.render())

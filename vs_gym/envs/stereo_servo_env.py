@@ -385,9 +385,10 @@ class StereoServoEnv(gym.Env):
         if not visible:
             # A detector only reports centroids inside the image.
             detected, features = self._clip(detected), self._clip(features)
-        self._features = features
         if self.render_mode is not None:
-            self._path.append(features)
+            # The render's own copy: the observation's array is the user's, who may change it.
+            self._features = features.copy()
+            self._path.append(self._features)
         last_row = self._last_row
         # The references' last row stays desired once the steps pass it (open-ended tasks).
         self._row = row = step_index if step_index < last_row else last_row

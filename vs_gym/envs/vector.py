@@ -168,6 +168,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._any_autoreset = False
         # Whether reset() was called: a step before it has no episode to step.
         self._has_reset = False
+        # The envs' last measured features, the env's own copy (a masked reset's untouched envs, the render).
         self._features = np.zeros((n, m))
         # The "_key" mask of an entry every env has: one read-only array shared by those entries.
         self._every_env = np.ones(n, dtype=bool)
@@ -179,8 +180,6 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         # gives both info entries (a reduction over three joints costs a loop per env).
         self._joint_flags = np.zeros((2, n, 4), dtype=bool)
         self._joint_flag_words = self._joint_flags.view(np.uint32).reshape(2, n)
-        #: The last observation returned (for the envs a masked reset leaves alone).
-        self._last_observation = {"features": np.zeros((n, m)), "joints": np.zeros((n, 3)), "desired": np.zeros((n, m))}
         self._path: list = []
 
     # --- privileged channels and measurements of the rig ------------------------------------
@@ -278,12 +277,15 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
                     self._np_randoms[index], _ = seeding.np_random(seeds[index])
             self._autoreset[indices] = False
             self._any_autoreset = bool(self._autoreset.any())
-            last = self._last_observation
-            reset_observation, info = self._reset_envs(indices)
-            observation = {key: value.copy() for key, value in last.items()}
-            for key in observation:
-                observation[key][indices] = reset_observation[key][indices]
-            self._last_observation = observation
+            _, info = self._reset_envs(indices)
+            # The others' last observation, from the env's own state (not from the arrays the
+            # user was given, which they may have changed).
+            rows = np.minimum(self._step_index, self._last_row)
+            observation = {
+                "features": self._features.copy(),
+                "joints": self._q.copy(),
+                "desired": self._desired_pairs[rows, 0, self._envs],
+            }
             return observation, info
         for index, env_seed in enumerate(seeds):
             # Without a seed an env continues its own stream, as the single env's reset() does
@@ -293,9 +295,7 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         self._autoreset[:] = False
         self._any_autoreset = False
         self._pending_head = 0
-        observation, info = self._reset_envs(self._envs)
-        self._last_observation = observation
-        return observation, info
+        return self._reset_envs(self._envs)
 
     def step(self, actions):
         """Step every env (the envs whose episode ended at the last step are reset instead).
@@ -389,7 +389,9 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             reward[indices] = 0.0
             terminated[indices] = False
             truncated[indices] = False
-        self._features = features
+        # The env's own copy (a partial reset's untouched envs, the render): the observation's
+        # array is the user's, who may change it.
+        np.copyto(self._features, features)
         if self.render_mode is not None:
             self._path.append(features[0].copy())
             if resetting[0]:
@@ -397,7 +399,6 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
             del self._path[:-RENDER_PATH_LENGTH]
         self._autoreset = autoreset = terminated | truncated
         self._any_autoreset = np.count_nonzero(autoreset) > 0  # (cheaper than any() on a short array)
-        self._last_observation = observation
         return observation, reward, terminated, truncated, info
 
     def render(self):
@@ -461,7 +462,6 @@ class StereoServoVectorEnv(gym.vector.VectorEnv):
         _, info = self._info(
             vectors, no_flags, no_flags.copy(), feature_error, detected, desired_detected, None, indices
         )
-        self._features = self._features.copy()  # the last step's array is the user's
         self._features[indices] = features
         if self.render_mode is not None and indices[0] == 0:
             self._path = [features[0].copy()]
