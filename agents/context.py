@@ -79,25 +79,34 @@ def _sub_envs(env) -> list | None:
     return list(envs) if isinstance(envs, (list, tuple)) else None
 
 
-def _batched_channel(env, name: str):
+def _batched_channel(env, name: str, rows: slice | None = None):
     """A privileged channel of ``env`` (a single env, a native vector env or a ``SyncVectorEnv``).
 
     A single env's ``env.unwrapped.NAME`` as is; for a ``SyncVectorEnv`` the rows of its envs'
     channels stacked (N, ...); for a native vector env its own method (which returns the
-    batch). None if the env has no such channel.
+    batch). With ``rows``, a vector env's channel gives those rows only (the envs a context is
+    for). None if the env has no such channel.
     """
     envs = _sub_envs(env)
     if envs is None:
-        return getattr(env.unwrapped, name, None)
-    methods = [getattr(sub.unwrapped, name, None) for sub in envs]
-    if any(method is None for method in methods):
-        return None
+        channel = getattr(env.unwrapped, name, None)
+    else:
+        methods = [getattr(sub.unwrapped, name, None) for sub in envs]
+        if any(method is None for method in methods):
+            return None
 
-    def batched(*args, **kwargs):
-        return np.stack([method(*args, **kwargs) for method in methods])
+        def channel(*args, **kwargs):
+            return np.stack([method(*args, **kwargs) for method in methods])
 
-    batched.__self__ = env  # bound to the live vector env, as a method is
-    return batched
+        channel.__self__ = env  # bound to the live vector env, as a method is
+    if channel is None or rows is None:
+        return channel
+
+    def rows_of_channel(*args, **kwargs):
+        return channel(*args, **kwargs)[rows]
+
+    rows_of_channel.__self__ = env
+    return rows_of_channel
 
 
 def _observation_space(env):
@@ -274,6 +283,7 @@ class AgentContext:
         privileged: bool = False,
         calibration_poses: int = 30,
         noise_frames: int = 10,
+        envs: slice | None = None,
     ) -> AgentContext:
         """What a user of this rig would know about it, measured as they would measure it.
 
@@ -302,6 +312,10 @@ class AgentContext:
             Stage poses of the weak calibration (>= 8). Default 30.
         noise_frames : int
             Still frames of the noise measurement (>= 2). Default 10.
+        envs : slice, optional
+            With a vector env and a sequence of seeds: the envs the seeds are for (one seed
+            each), when the context's agent drives only those (several agents sharing one vector
+            env); its privileged channels then give their rows only. Default: every env.
 
         Notes
         -----
@@ -312,29 +326,35 @@ class AgentContext:
         noise_frames = check_integer("noise_frames", noise_frames, low=2)
         if not isinstance(privileged, (bool, np.bool_)):
             raise ValueError(f"privileged must be True or False, got {privileged!r}")
+        channels = {}
+        if privileged:
+            channels = {
+                "jacobian_source": _batched_channel(env, "true_jacobian", envs),
+                "reference_source": _batched_channel(env, "future_desired", envs),
+            }
         if np.ndim(seed) == 1:
             seeds = [check_seed("seed", value, allow_none=False) for value in seed]
             if not seeds:
                 raise ValueError("seed must be an integer >= 0 or a non-empty sequence of them, got []")
-            envs = _sub_envs(env)
-            n_envs = len(envs) if envs is not None else getattr(env, "num_envs", None)
-            if n_envs is not None and len(seeds) != n_envs:
-                raise ValueError(f"seed must hold one seed per env of the vector env ({n_envs}), got {len(seeds)}")
+            sub_envs = _sub_envs(env)
+            n_envs = len(sub_envs) if sub_envs is not None else getattr(env, "num_envs", None)
+            if envs is not None and (n_envs is None or not isinstance(envs, slice)):
+                raise ValueError(f"envs must be a slice of a vector env's envs or None, got {envs!r}")
+            indices = range(len(seeds) if n_envs is None else n_envs)
+            if envs is not None:
+                indices = indices[envs]
+            if len(seeds) != len(indices):
+                what = f"the vector env ({n_envs})" if envs is None else f"the envs {envs} ({len(indices)})"
+                raise ValueError(f"seed must hold one seed per env of {what}, got {len(seeds)}")
             # Env i's values measured on env i: with its own added noise when the envs' differ.
             singles = [
-                cls._measured(env, value, calibration_poses, noise_frames, index) for index, value in enumerate(seeds)
+                cls._measured(env, value, calibration_poses, noise_frames, index)
+                for index, value in zip(indices, seeds, strict=True)
             ]
-            channels = {}
-            if privileged:
-                channels = {name: _batched_channel(env, name) for name in ("true_jacobian", "future_desired")}
-            return cls.stack(
-                singles, jacobian_source=channels.get("true_jacobian"), reference_source=channels.get("future_desired")
-            )
+            return cls.stack(singles, **channels)
+        if envs is not None:
+            raise ValueError("envs goes with a sequence of seeds, one per env of the slice")
         seed = check_seed("seed", seed, allow_none=False)
-        channels = {}
-        if privileged:
-            channels = {"jacobian_source": _batched_channel(env, "true_jacobian")}
-            channels["reference_source"] = _batched_channel(env, "future_desired")
         return cls._measured(env, seed, calibration_poses, noise_frames, **channels)
 
     @classmethod

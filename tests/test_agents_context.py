@@ -519,6 +519,23 @@ def test_the_context_of_a_vector_env_of_mixed_noise_measures_each_env_with_its_o
     assert batch.feature_noise_std[1] > 1.5 > 0.3 > batch.feature_noise_std[0]  # the 2 px env's own noise
     with pytest.raises(ValueError, match=r"seed must hold one seed per env of the vector env \(3\), got 2"):
         agents.AgentContext.from_env(envs, seed=[3, 8])
+    # The context of envs 1-2 alone: their own measurements, and their rows of the true Jacobian.
+    part = agents.AgentContext.from_env(envs, seed=seeds[1:], privileged=True, envs=slice(1, 3))
+    assert part.n_envs == 2
+    for row, index in enumerate((1, 2)):
+        single = agents.AgentContext.from_env(gym.make(TRACKING_ID, noise_std=stds[index]), seed=seeds[index])
+        np.testing.assert_array_equal(part.fundamental_matrix[row], single.fundamental_matrix)
+        assert part.feature_noise_std[row] == single.feature_noise_std
+    envs.reset(seed=seeds)
+    full = agents.AgentContext.from_env(envs, seed=seeds, privileged=True)
+    np.testing.assert_array_equal(part.jacobian_source(), full.jacobian_source()[1:])
+    np.testing.assert_array_equal(part.reference_source(2), full.reference_source(2)[1:])
+    with pytest.raises(ValueError, match=r"one seed per env of the envs slice\(1, 3, None\) \(2\), got 1"):
+        agents.AgentContext.from_env(envs, seed=[8], envs=slice(1, 3))
+    with pytest.raises(ValueError, match="envs must be a slice"):
+        agents.AgentContext.from_env(envs, seed=[8, 1], envs=[1, 2])
+    with pytest.raises(ValueError, match="envs goes with a sequence of seeds"):
+        agents.AgentContext.from_env(envs, seed=8, envs=slice(1, 3))
 
 
 def test_a_batch_context_is_validated_and_fits_only_its_batch():

@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+import agents
 from agents.experiments import comparison, harness
 from agents.experiments.comparison import CompareConfig, compare, plan_units
 
@@ -428,12 +429,9 @@ def test_agents_sharing_a_batch_get_their_own_records_and_one_that_raises_stops_
     """Two agents on one vector env (each its slice, ORACLE's channels its own rows) against separate batches."""
     seeds, noise = [1, 2, 1, 2], ["0", "0", "0.5", "0.5"]
     vector = harness.make_vector_env(4, 3, noise, n_trajectories=2)
-    singles = {level: harness.make_env(3, level, n_trajectories=2) for level in ("0", "0.5")}
     drivers = []
     for name, envs in (("ORACLE", slice(0, 2)), ("KALMAN", slice(2, 4))):
-        runs = [(singles[noise[index]], seeds[index]) for index in range(4)[envs]]
-        context = harness.batch_context(vector, runs, privileged=harness.is_privileged(name), envs=envs)
-        drivers.append((harness.make_agent(name, vector, context=context), envs))
+        drivers.append((harness.make_agent(name, vector, seed=seeds[envs], envs=envs), envs))
     shared = harness.run_batched_episodes(vector, drivers, seeds)
     alone = []
     for name, envs in (("ORACLE", slice(0, 2)), ("KALMAN", slice(2, 4))):
@@ -444,27 +442,8 @@ def test_agents_sharing_a_batch_get_their_own_records_and_one_that_raises_stops_
     # KALMAN raising at step 30: its envs stop there, ORACLE's run on to the same records.
     vector = harness.make_vector_env(4, 3, noise, n_trajectories=2)
     drivers = [
-        (
-            harness.make_agent(
-                "ORACLE",
-                vector,
-                context=harness.batch_context(
-                    vector, [(singles["0"], 1), (singles["0"], 2)], privileged=True, envs=slice(0, 2)
-                ),
-            ),
-            slice(0, 2),
-        ),
-        (
-            RaisingAt(
-                harness.make_agent(
-                    "KALMAN",
-                    vector,
-                    context=harness.batch_context(vector, [(singles["0.5"], 1), (singles["0.5"], 2)], envs=slice(2, 4)),
-                ),
-                30,
-            ),
-            slice(2, 4),
-        ),
+        (harness.make_agent("ORACLE", vector, seed=[1, 2], envs=slice(0, 2)), slice(0, 2)),
+        (RaisingAt(harness.make_agent("KALMAN", vector, seed=[1, 2], envs=slice(2, 4)), 30), slice(2, 4)),
     ]
     with pytest.raises(harness.BatchFailed, match="singular by design") as failure:
         harness.run_batched_episodes(vector, drivers, seeds)
@@ -480,7 +459,7 @@ def test_privileged_channels_of_a_slice_give_its_envs_ground_truth_at_every_step
     seeds, envs = [5, 6, 7, 8], slice(2, 4)
     vector = harness.make_vector_env(4, 3, "0.5", n_trajectories=2)
     singles = [harness.make_env(3, "0.5", n_trajectories=2) for _ in range(2)]
-    context = harness.batch_context(vector, [(singles[0], 7), (singles[1], 8)], privileged=True, envs=envs)
+    context = agents.AgentContext.from_env(vector, seed=seeds[envs], privileged=True, envs=envs)
     vector.reset(seed=seeds)
     for single, seed in zip(singles, seeds[envs], strict=True):
         single.reset(seed=seed)

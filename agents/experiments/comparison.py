@@ -634,9 +634,9 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
     The native vector env steps one env per task, each with its task's seed and noise model,
     and one batched agent per agent acts on its tasks' envs (the tasks of an agent are
     consecutive; :func:`agents.experiments.harness.run_batched_episodes`); each env's measured
-    values (weak calibration, noise at rest) are those of its task run alone
-    (:func:`agents.experiments.harness.batch_context`), so each task gets the record and path
-    that :func:`run_task` gives it. If a batched agent raises a numerical error, each of its
+    values (weak calibration, noise at rest) are those of its task run alone (measured on that
+    env, with its own noise model), so each task gets the record and path that
+    :func:`run_task` gives it. If a batched agent raises a numerical error, each of its
     tasks is run alone instead, so that the failing runs fail as they do alone.
 
     A record's ``wall_time_s`` is its run's predict and env times plus an even share of the
@@ -655,19 +655,13 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
         *env_settings,
         **config.env_options(),
     )
-    # One single env per noise model, on which each run's context is measured as when it runs alone.
-    singles = {noise: harness.make_env(first.points, noise, *env_settings, **config.env_options()) for noise in noises}
     try:
         drivers = []
         for envs in _agent_slices(tasks):
             name = tasks[envs.start].agent
-            context = harness.batch_context(
-                env,
-                [(singles[task.noise], task.seed) for task in tasks[envs]],
-                privileged=harness.is_privileged(name, config.law),
-                envs=None if len(tasks[envs]) == len(tasks) else envs,
-            )
-            drivers.append((harness.make_agent(name, env, law=config.law, context=context), envs))
+            # Each env's context is measured on it (its own noise model), as when its run is alone.
+            agent_seeds = [task.seed for task in tasks[envs]]
+            drivers.append((harness.make_agent(name, env, law=config.law, seed=agent_seeds, envs=envs), envs))
         kept = {index for index, task in enumerate(tasks) if task.keep_path}
         joints, references = {}, {}
 
@@ -690,8 +684,6 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
         stage = env.env.unwrapped.rig.stage
     finally:
         env.close()
-        for single in singles.values():
-            single.close()
     batched = [result for result in results if result is not None]
     spent = sum(result["predict_time_s"] + result["env_time_s"] for result in batched)
     rest = (time.perf_counter() - started - spent) / max(len(batched), 1)

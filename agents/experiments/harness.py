@@ -42,7 +42,6 @@ __all__ = [
     "LAWS",
     "RUNAWAY_FEATURE_ERROR_PX",
     "SB3_PREFIX",
-    "batch_context",
     "check_agent_spec",
     "is_privileged",
     "make_agent",
@@ -255,7 +254,7 @@ def law_is_privileged(law: str) -> bool:
     return laws.is_privileged(law)
 
 
-def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, context=None, **options):
+def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, envs: slice | None = None, **options):
     """Build agent ``spec`` for ``env`` with what a real controller of this rig would know.
 
     Parameters
@@ -274,15 +273,16 @@ def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, context=N
         Seed of the run; the context's weak calibration of ``F`` and noise measurement are drawn
         from streams derived from it, so every agent of a run gets the same context. For a
         vector env, one seed per env (the batch's context holds each run's measured values).
-    context : agents.AgentContext, optional
-        The context of a classical agent, given rather than measured from ``env`` and ``seed``
-        (:func:`batch_context`: a batch of runs with different noise models).
+    envs : slice, optional
+        With a vector env: the envs the agent drives, one seed each, when other agents drive the
+        others (:func:`run_batched_episodes`); its privileged channels give their rows only.
+        Default: every env.
     **options
         Further agent options, passed to :func:`agents.make` unchanged.
 
     Notes
     -----
-    The context is ``agents.AgentContext.from_env(env, seed=seed, privileged=...)``, privileged
+    The context is ``agents.AgentContext.from_env(env, seed=seed, privileged=..., envs=envs)``, privileged
     only for ORACLE and privileged laws: a non-privileged agent never sees the true Jacobian,
     the true ``F`` or the env's noise setting.
     """
@@ -290,8 +290,7 @@ def make_agent(spec: str, env, law: str = "predictive", seed: int = 0, context=N
         # A residual policy's base gets the same context as the classical agents of this run.
         context = agents.AgentContext.from_env(env, seed=seed) if sb3_is_residual(spec) else None
         return agents.make("SB3", path=sb3_path(spec), env=env, context=context)
-    if context is None:
-        context = agents.AgentContext.from_env(env, seed=seed, privileged=is_privileged(spec, law))
+    context = agents.AgentContext.from_env(env, seed=seed, privileged=is_privileged(spec, law), envs=envs)
     own_law = "law" in agents.registry.own_agent_options(spec)
     return agents.make(spec, context=context, law=None if own_law else law, **options)
 
@@ -687,53 +686,6 @@ def make_vector_env(
     )
 
 
-def batch_context(vector_env, runs, privileged: bool = False, envs: slice | None = None):
-    """The context of a batch of runs on a native vector env: each env's measured values those of its own run.
-
-    Parameters
-    ----------
-    vector_env : gymnasium.vector.VectorEnv
-        The native vector env of the runs (:func:`make_vector_env`), env ``i`` for run ``i``.
-    runs : sequence of (gymnasium.Env, int)
-        Per env, a single env of the same rig, sensor and noise model as env ``i`` (the
-        :func:`make_env` of its run) and the run's seed: env ``i``'s weak calibration and noise
-        measured at rest are ``agents.AgentContext.from_env(env, seed=seed)``, the very context
-        of the run alone, whatever the noise models of the other envs.
-    privileged : bool
-        Bind the ground-truth channels to ``vector_env`` (its ``true_jacobian`` and
-        ``future_desired``, one row per env): for privileged agents and laws only.
-    envs : slice, optional
-        The envs of ``vector_env`` that the runs are, when they are only some of its envs (the
-        agent drives these, other agents the others: :func:`run_batched_episodes`); the
-        ground-truth channels then give their rows only. Default: every env.
-
-    Returns
-    -------
-    agents.AgentContext
-        :meth:`agents.AgentContext.stack` of the runs' contexts.
-    """
-    contexts = [agents.AgentContext.from_env(env, seed=seed) for env, seed in runs]
-    channels = {}
-    if privileged:
-        unwrapped = vector_env.unwrapped
-        channels = {
-            "jacobian_source": _rows_of(getattr(unwrapped, "true_jacobian", None), envs),
-            "reference_source": _rows_of(getattr(unwrapped, "future_desired", None), envs),
-        }
-    return agents.AgentContext.stack(contexts, **channels)
-
-
-def _rows_of(channel, envs: slice | None):
-    """A privileged channel of a vector env (a method giving one row per env) restricted to the rows ``envs``."""
-    if channel is None or envs is None:
-        return channel
-
-    def rows(*args, **kwargs):
-        return channel(*args, **kwargs)[envs]
-
-    return rows
-
-
 class _Driver:
     """One batched agent of a batched episode, the envs it drives (a slice of the vector env's) and what it used."""
 
@@ -800,7 +752,7 @@ def run_batched_episodes(
     agent : agents.base.ClassicalAgent or list of (agent, slice)
         A batched agent built for ``env`` (:func:`make_agent` with the vector env), or agents
         each with the slice of the envs it drives (consecutive, covering every env once; its
-        context of those envs: :func:`batch_context` with ``envs``).
+        context of those envs: :func:`make_agent` with ``envs``).
     seeds : sequence of int
         One seed per env.
     on_step : callable, optional
