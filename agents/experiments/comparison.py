@@ -646,13 +646,14 @@ def run_batch(tasks: tuple[Task, ...]) -> list[tuple[dict, dict | None]]:
     first = tasks[0]
     config = first.config
     seeds = [task.seed for task in tasks]
-    noises = list(dict.fromkeys(task.noise for task in tasks))
-    env_settings = (config.feature_mode, config.trajectories, config.teach_noise)
+    noises = [task.noise for task in tasks]
     env = harness.make_vector_env(
         len(tasks),
         first.points,
-        [task.noise for task in tasks] if len(noises) > 1 else first.noise,
-        *env_settings,
+        noises if len(set(noises)) > 1 else first.noise,
+        config.feature_mode,
+        config.trajectories,
+        config.teach_noise,
         **config.env_options(),
     )
     try:
